@@ -1,0 +1,226 @@
+"""From a simulated scene (world frame) to the fixed-shape arrays of one dataset sample (ego frame):
+labels, ego status, what the sensor rendered and with which noise scale. The arrays are listed
+with shapes and units in world.ARRAYS."""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import WorldConfig
+from .geometry import box_corners, box_to_vertices, clip_polyline, polyline_lengths, resample_polyline, to_frame, wrap_angle
+from .roads import MAP_CLASSES
+from .scenario import CURRENT, RawScene
+from .sensor import CHANNELS, HIDDEN_EDGE_EVIDENCE, OCCLUDED_EVIDENCE, Raster, noise_scale, occlusion, visible_sides, worn
+
+N_POINTS = 20          # vertices per map element / lane centre line
+N_HIST, N_FUT = 4, 6
+MAX_PHANTOMS = 8
+MAX_DRIVABLE, DRIVABLE_POINTS = 8, 128
+MAX_STOP_LINES = 8
+COMMANDS = ("left", "straight", "right")  # one-hot slots 0..2 of ego status; slot 3 = unknown
+
+
+def driving_command(future_xy: np.ndarray) -> int:
+    """nuScenes rule on the final waypoint: lateral offset to the right >= 2 m -> right,
+    <= -2 m -> left, else straight (y points left here, so the offset to the right is -y)."""
+    right_offset = -future_xy[-1, 1]
+    return 2 if right_offset >= 2 else (0 if right_offset <= -2 else 1)
+
+
+def _in_bev(cfg, pts, margin=0.0):
+    return ((pts[..., 0] >= cfg.bev_x[0] - margin) & (pts[..., 0] <= cfg.bev_x[1] + margin) &
+            (pts[..., 1] >= cfg.bev_y[0] - margin) & (pts[..., 1] <= cfg.bev_y[1] + margin))
+
+
+def _polylines(cfg, lines, origin, yaw0, limit):
+    """Clip world polylines to the BEV in the ego frame, resample each part to N_POINTS."""
+    out = []
+    for key, pts in lines:
+        local = to_frame(pts, origin, yaw0)
+        near = np.flatnonzero(_in_bev(cfg, local, 3))
+        if not len(near):
+            continue
+        closed = np.allclose(pts[0], pts[-1])
+        if closed and _in_bev(cfg, local).all():
+            out.append((key, resample_polyline(local, N_POINTS)))
+            continue
+        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y):
+            out.append((key, resample_polyline(part, N_POINTS)))
+    out.sort(key=lambda kp: np.linalg.norm(kp[1], axis=1).min())
+    return out[:limit]
+
+
+def _ego_status(ego: np.ndarray) -> np.ndarray:
+    """(N_HIST, 8): command one-hot (left, straight, right, unknown), vx, vy, ax, ay, each in the
+    ego's own frame at that history step."""
+    vel = ego[:, 3:4] * np.stack([np.cos(ego[:, 2]), np.sin(ego[:, 2])], 1)   # world velocity per record
+    status = np.zeros((N_HIST, 8))
+    for k in range(N_HIST):
+        fut = to_frame(ego[k + 1:k + 1 + N_FUT, :2], ego[k, :2], ego[k, 2])
+        status[k, driving_command(fut)] = 1
+        c, s = np.cos(ego[k, 2]), np.sin(ego[k, 2])
+        rot = np.array([[c, s], [-s, c]])
+        acc = (vel[k] - vel[k - 1]) / 0.5 if k > 0 else (vel[1] - vel[0]) / 0.5
+        status[k, 4:6] = rot @ vel[k]
+        status[k, 6:8] = rot @ acc
+    return status
+
+
+def _drivable(polygons, origin, yaw0, reach=80.0):
+    out = np.zeros((MAX_DRIVABLE, DRIVABLE_POINTS, 2), np.float32)
+    count = np.zeros(MAX_DRIVABLE, np.int16)
+    polys = [to_frame(p, origin, yaw0) for p in polygons]
+    polys = [p[np.linalg.norm(p, axis=1) < reach] if len(p) > 8 else p for p in polys]
+    polys = sorted([p for p in polys if len(p) >= 3], key=lambda p: np.linalg.norm(p, axis=1).min())[:MAX_DRIVABLE]
+    for k, p in enumerate(polys):
+        p = p[::int(np.ceil(len(p) / DRIVABLE_POINTS))]
+        out[k, :len(p)], out[k, len(p):], count[k] = p, p[-1], len(p)
+    return out, count
+
+
+def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: bool) -> dict:
+    road, ego = raw.road, raw.ego
+    origin, yaw0 = ego[CURRENT, :2], ego[CURRENT, 2]
+    A = cfg.max_agents
+    sample: dict = {}
+
+    # --- ego -------------------------------------------------------------------------------------
+    local_ego = np.concatenate([to_frame(ego[:, :2], origin, yaw0), wrap_angle(ego[:, 2:3] - yaw0)], 1)
+    sample["ego_past"] = local_ego[:N_HIST]
+    sample["ego_future"] = local_ego[N_HIST:]
+    sample["ego_status"] = _ego_status(ego)
+    sample["command"] = np.int8(driving_command(local_ego[N_HIST:, :2]))
+
+    # --- agents in range at the current frame ------------------------------------------------------
+    poses = np.concatenate([to_frame(raw.agents[..., :2], origin, yaw0), wrap_angle(raw.agents[..., 2:3] - yaw0)], -1)
+    speed = raw.agents[:, CURRENT, 3]
+    keep = np.flatnonzero(_in_bev(cfg, poses[:, CURRENT, :2]))
+    keep = keep[np.argsort(np.linalg.norm(poses[keep, CURRENT, :2], axis=1))][:A]
+    n = len(keep)
+    boxes = np.concatenate([poses[keep, CURRENT, :2], raw.sizes[keep], poses[keep, CURRENT, 2:3]], 1)
+    verts = box_to_vertices(boxes)                                    # (n, 5, 2)
+    corners = verts[:, :4]
+    sides = visible_sides(corners) if n else np.zeros((0, 4), bool)
+    corner_seen = sides | np.roll(sides, 1, axis=1)                   # a corner is seen if an adjacent side is
+    hidden = np.concatenate([~corner_seen, np.zeros((n, 1), bool)], 1)
+    owner = np.repeat(np.arange(n), 5)
+    occluded = occlusion(verts.reshape(-1, 2), corners, owner).reshape(n, 5) if cfg.occlusion else np.zeros((n, 5), bool)
+    scale = noise_scale(cfg, verts, occluded, hidden, stage2)
+    noisy = verts + rng.laplace(0.0, scale)
+
+    def pad(x, fill=0.0, dtype=np.float32):
+        return pad_to(x, A, fill, dtype)
+    sample["agent_box"] = pad(boxes)
+    sample["agent_velocity"] = pad(speed[keep, None] * np.stack([np.cos(boxes[:, 4]), np.sin(boxes[:, 4])], 1))
+    sample["agent_class"] = pad(raw.classes[keep], -1, np.int8)
+    sample["agent_track_id"] = pad(rng.permutation(1000)[:n] + 1, -1, np.int32)
+    sample["agent_vertices"] = pad(verts)
+    sample["agent_noisy"] = pad(noisy)
+    sample["agent_scale"] = pad(scale)
+    sample["agent_seen"] = pad(~hidden, False, bool)
+    sample["agent_occluded"] = pad(occluded, False, bool)
+    sample["agent_past"] = pad(poses[keep, :N_HIST])
+    sample["agent_future"] = pad(poses[keep, N_HIST:])
+    sample["agent_size"] = pad(raw.sizes[keep])
+
+    # --- map ------------------------------------------------------------------------------------
+    elems = _polylines(cfg, list(road.elements()), origin, yaw0, cfg.max_map_elements)
+    M = cfg.max_map_elements
+    mpts = np.array([p for _, p in elems]).reshape(-1, N_POINTS, 2)
+    mcls = np.array([k for k, _ in elems], dtype=np.int8)
+    m_occ = (occlusion(mpts.reshape(-1, 2), corners).reshape(mpts.shape[:2]) if cfg.occlusion
+             else np.zeros(mpts.shape[:2], bool))
+    m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2)
+    m_noisy = mpts + rng.laplace(0.0, m_scale)
+    evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
+    evidence[mcls == MAP_CLASSES.index("road_boundary")] = True   # kerbs do not wear off
+    sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
+                  map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),
+                  map_occluded=pad_to(m_occ, M, False, bool))
+    lanes = _polylines(cfg, [(k, ln.centre) for k, ln in enumerate(road.lanes)], origin, yaw0, cfg.max_lanes)
+    sample["lane_points"] = pad_to(np.array([p for _, p in lanes]).reshape(-1, N_POINTS, 2), cfg.max_lanes)
+    sample["lane_valid"] = pad_to(np.ones(len(lanes), bool), cfg.max_lanes, False, bool)
+
+    # --- stop lines and lights ------------------------------------------------------------------
+    stops, states = [], []
+    for ln in road.lanes:
+        if ln.stop_s is None:
+            continue
+        s = polyline_lengths(ln.centre)
+        i = int(np.searchsorted(s, ln.stop_s))
+        p, t = ln.centre[i], ln.centre[i + 1] - ln.centre[i]
+        nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t) * 1.75
+        seg = to_frame(np.stack([p - nrm, p + nrm]), origin, yaw0)
+        if _in_bev(cfg, seg).any() and len(stops) < MAX_STOP_LINES:
+            stops.append(seg)
+            states.append(raw.lights[:, ln.light_group] if ln.light_group >= 0 else np.full(len(raw.lights), -1))
+    sample["stop_lines"] = pad_to(np.array(stops).reshape(-1, 2, 2), MAX_STOP_LINES)
+    sample["light_state"] = pad_to(np.array(states, np.int8).reshape(-1, len(raw.lights)), MAX_STOP_LINES, -1, np.int8)
+    sample["drivable"], sample["drivable_count"] = _drivable(road.drivable, origin, yaw0)
+
+    # --- artefacts of the stage2 renderer ---------------------------------------------------------
+    artefact = np.zeros(n, np.int8)          # 0 none, 1 smeared, 2 duplicated
+    phantoms = []                             # (x, y, w, l, yaw, kind): kind 0 phantom, 1 duplicate
+    if stage2:
+        hit = rng.random(n) < cfg.artefact_rate
+        artefact[hit] = rng.integers(1, 3, size=int(hit.sum()))
+        for a in np.flatnonzero(artefact == 2):
+            shift = rng.uniform(1.5, 3.0) * rng.choice([-1, 1])
+            yaw = boxes[a, 4]
+            phantoms.append([boxes[a, 0] - np.sin(yaw) * shift, boxes[a, 1] + np.cos(yaw) * shift, *boxes[a, 2:5], 1])
+        for _ in range(int(rng.integers(1, cfg.max_phantoms + 1)) if cfg.max_phantoms else 0):
+            x, y = rng.uniform(cfg.bev_x[0] + 4, cfg.bev_x[1]), rng.uniform(cfg.bev_y[0], cfg.bev_y[1])
+            phantoms.append([x, y, rng.uniform(1.6, 2.2), rng.uniform(3.5, 5.0), rng.uniform(-np.pi, np.pi), 0])
+    phantoms = np.array(phantoms[:MAX_PHANTOMS], float).reshape(-1, 6)
+    sample["agent_artefact"] = pad(artefact, 0, np.int8)
+    sample["phantom_box"] = pad_to(phantoms[:, :5], MAX_PHANTOMS)
+    sample["phantom_kind"] = pad_to(phantoms[:, 5].astype(np.int8), MAX_PHANTOMS, -1, np.int8)
+
+    sample["raster"] = _render(cfg, rng, sample, n, poses[keep], raw.classes[keep], sides, mcls, m_noisy, evidence,
+                               m_occ, stops, states, phantoms, stage2)
+    sample["layout"], sample["event"] = np.int8(raw.layout), np.int8(raw.event)
+    return sample
+
+
+def pad_to(x, size, fill=0.0, dtype=np.float32):
+    out = np.full((size,) + np.shape(x)[1:], fill, dtype=dtype)
+    out[:len(x)] = x[:size]
+    return out
+
+
+def _render(cfg, rng, sample, n, past_poses, classes, sides, mcls, m_noisy, evidence, m_occ, stops, states,
+            phantoms, stage2) -> np.ndarray:
+    r = Raster(cfg)
+    for k in range(len(m_noisy)):
+        weight = np.where(m_occ[k], OCCLUDED_EVIDENCE, 1.0)
+        r.polyline(int(mcls[k]), m_noisy[k], evidence[k], weight)
+    for seg, st in zip(stops, states):
+        if st[CURRENT] in (1, 2):
+            r.segments(3, seg[:1], seg[1:], 1.0 if st[CURRENT] == 2 else 0.5)
+    scale = sample["agent_scale"][:n]
+    occ = sample["agent_occluded"][:n]
+    edge_w = np.where(sides, 1.0, HIDDEN_EDGE_EVIDENCE) * np.where(occ[:, :4] & np.roll(occ[:, :4], -1, 1), OCCLUDED_EVIDENCE, 1.0)
+    sizes = sample["agent_size"][:n]
+    for t in range(N_HIST):  # past frames: the same noise model around the past true vertices
+        if t == CURRENT:
+            v = sample["agent_noisy"][:n]
+        else:
+            v = box_to_vertices(np.concatenate([past_poses[:, t, :2], sizes, past_poses[:, t, 2:3]], 1))
+            v = v + rng.laplace(0.0, scale)
+        vulnerable = np.isin(classes, (2, 3))
+        for group, base in ((~vulnerable, 4), (vulnerable, 8)):
+            if not group.any():
+                continue
+            c = v[group, :4]
+            r.segments(base + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), edge_w[group].reshape(-1))
+            r.points(base + t, v[group, 4], 1.0)
+        if stage2:
+            smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
+            vel = sample["agent_velocity"][smeared]
+            for lag in (0.3, 0.6, 0.9):  # motion blur: ghost copies along the velocity
+                c = v[smeared, :4] - lag * vel[:, None]
+                r.segments(4 + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), 0.6)
+            if len(phantoms):
+                pc = box_corners(phantoms[:, 0], phantoms[:, 1], phantoms[:, 2], phantoms[:, 3], phantoms[:, 4])
+                r.segments(4 + t, pc.reshape(-1, 2), np.roll(pc, -1, 1).reshape(-1, 2), 1.0)
+                r.points(4 + t, phantoms[:, :2], 1.0)
+    return r.render(len(CHANNELS))

@@ -1,0 +1,125 @@
+"""The sensor: where aleatoric uncertainty comes from.
+
+Every vertex the model is asked to predict (20 per map element, 5 per agent: 4 corners + centre)
+is rendered at a position drawn from Laplace(true, b) per axis, and b is stored. b grows with
+range, with occlusion (ray cast from the ego), on the sides of a vehicle that face away from the
+ego, and in the stage2 split; worn paint removes map evidence. The rendered vertices are splatted
+into a BEV raster: rows along x, columns along y, raster[c, i, j] covers
+x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * res, + res).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import WorldConfig
+
+CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
+            "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
+            "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0")
+SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
+HIDDEN_EDGE_EVIDENCE = 0.0  # intensity of a vehicle side facing away from the ego (no return)
+OCCLUDED_EVIDENCE = 0.5     # intensity of an occluded sample
+
+
+def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden: np.ndarray, stage2: bool) -> np.ndarray:
+    """Laplace scale (..., 2) per axis of vertices at pts (..., 2): grows with range, occlusion and
+    hidden sides, and is larger along the viewing ray (range error) than across it."""
+    r = np.linalg.norm(pts, axis=-1)
+    b = cfg.noise_base * (1 + cfg.noise_range_gain * r)
+    b = b * (1 + cfg.occlusion_noise_gain * occluded) * (1 + cfg.hidden_side_gain * hidden)
+    if stage2:
+        b = b * cfg.stage2_noise_mult
+    bearing = np.arctan2(pts[..., 1], pts[..., 0])
+    aniso = cfg.radial_anisotropy
+    return np.stack([b * (1 + aniso * np.abs(np.cos(bearing))), b * (1 + aniso * np.abs(np.sin(bearing)))], axis=-1)
+
+
+def occlusion(points: np.ndarray, boxes: np.ndarray, owner: np.ndarray | None = None) -> np.ndarray:
+    """(N,) True where the ray from the ego (origin) to a point crosses an edge of a box (B, 4, 2)
+    that does not belong to the point itself (owner: (N,) box index or -1)."""
+    if not len(boxes) or not len(points):
+        return np.zeros(len(points), dtype=bool)
+    e0 = boxes.reshape(-1, 2)
+    e1 = np.roll(boxes, -1, axis=1).reshape(-1, 2)
+    q0, q1 = e0[None], e1[None]
+    p1 = points[:, None]
+
+    def cross(o, a, b):
+        return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
+    zero = np.zeros((1, 1, 2))
+    d1, d2 = cross(q0, q1, zero), cross(q0, q1, p1)
+    d3, d4 = cross(zero, p1, q0), cross(zero, p1, q1)
+    hits = (d1 * d2 < 0) & (d3 * d4 < 0)                      # (N, B*4)
+    if owner is not None:
+        hits &= np.repeat(np.arange(len(boxes)), 4)[None] != owner[:, None]
+    return hits.any(axis=1)
+
+
+def visible_sides(corners: np.ndarray) -> np.ndarray:
+    """(A, 4) True for the box edges (corner k to k+1) that face the ego at the origin."""
+    nxt = np.roll(corners, -1, axis=1)
+    edge = nxt - corners
+    centre = corners.mean(axis=1, keepdims=True)
+    mid = 0.5 * (corners + nxt)
+    normal = np.stack([edge[..., 1], -edge[..., 0]], -1)
+    normal *= np.sign(((mid - centre) * normal).sum(-1, keepdims=True))  # point outwards
+    return (normal * -mid).sum(-1) > 0
+
+
+def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
+    """(M, P) evidence mask: some elements lose one contiguous stretch, about `share` of all points."""
+    keep = np.ones((n_elements, n_points), dtype=bool)
+    if share <= 0:
+        return keep
+    p = min(1.0, 2 * share)
+    length = max(1, round(n_points * share / p))
+    for m in np.flatnonzero(rng.random(n_elements) < p):
+        start = int(rng.integers(0, n_points - length + 1))
+        keep[m, start:start + length] = False
+    return keep
+
+
+class Raster:
+    """Accumulates anti-aliased samples per channel, then quantises to uint8."""
+
+    def __init__(self, cfg: WorldConfig):
+        self.h, self.w = cfg.grid_shape
+        self.x0, self.y0, self.res = cfg.bev_x[0], cfg.bev_y[0], cfg.resolution
+        self.chunks: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def points(self, channel: int, pts: np.ndarray, weight):
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        self.chunks.append((channel, pts, np.broadcast_to(np.asarray(weight, float), len(pts))))
+
+    def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight):
+        """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres."""
+        if not len(a):
+            return
+        n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / SAMPLE_SPACING).astype(int))
+        seg = np.repeat(np.arange(len(a)), n)
+        frac = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+        pts = a[seg] + (b - a)[seg] * frac[:, None]
+        self.points(channel, pts, np.broadcast_to(np.asarray(weight, float), len(a))[seg])
+
+    def polyline(self, channel: int, pts: np.ndarray, keep: np.ndarray | None = None, weight=1.0):
+        ok = np.ones(len(pts) - 1, bool) if keep is None else (keep[:-1] & keep[1:])
+        w = np.broadcast_to(np.asarray(weight, float), len(pts))
+        self.segments(channel, pts[:-1][ok], pts[1:][ok], (0.5 * (w[:-1] + w[1:]))[ok])
+
+    def render(self, n_channels: int) -> np.ndarray:
+        out = np.zeros(n_channels * self.h * self.w)
+        if self.chunks:
+            ch = np.concatenate([np.full(len(p), c) for c, p, _ in self.chunks])
+            pts = np.concatenate([p for _, p, _ in self.chunks])
+            wts = np.concatenate([w for _, _, w in self.chunks])
+            u = (pts[:, 0] - self.x0) / self.res - 0.5
+            v = (pts[:, 1] - self.y0) / self.res - 0.5
+            i0, j0 = np.floor(u).astype(int), np.floor(v).astype(int)
+            fu, fv = u - i0, v - j0
+            for di, dj, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+                i, j = i0 + di, j0 + dj
+                ok = (i >= 0) & (i < self.h) & (j >= 0) & (j < self.w)
+                flat = (ch[ok] * self.h + i[ok]) * self.w + j[ok]
+                out += np.bincount(flat, weights=(wts * wt)[ok], minlength=out.size)
+        # about 3 samples fall on a pixel a line crosses: a line of full evidence saturates
+        return np.clip(out * (255 / 1.5), 0, 255).astype(np.uint8).reshape(n_channels, self.h, self.w)

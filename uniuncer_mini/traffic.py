@@ -1,0 +1,235 @@
+"""Traffic of the synthetic world: vehicles on a kinematic bicycle model tracking their paths with
+pure pursuit, speed from the intelligent driver model (IDM) towards the nearest obstacle in their
+corridor, red lights and scripted events; pedestrians walking straight. The ego (vehicle 0) is the
+expert: the same driver, but it sees the ground truth, including where every agent is heading.
+
+All vehicles are simulated together from t = -1.5 s to t = +3 s; states are recorded at 2 Hz, so
+record 3 is the current frame, records 0..3 the history, 4..9 the future.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import densify, polyline_lengths
+
+DT = 0.5                  # simulation step (s)
+RECORD_EVERY = 1          # record every step: 2 Hz
+N_RECORDS = 10            # 4 history (incl. current) + 6 future
+T_START = -1.5            # time of the first record (s)
+PATH_STEP = 1.0           # metres between path points
+CORRIDOR_STRIDE = 2       # path points skipped when looking for obstacles
+LOOK_AHEAD_POINTS = 35    # obstacle search window along the path (x stride x step = 70 m)
+YELLOW_TIME = 2.0         # a light stays yellow this long before red
+CLASS_SIZE = {            # (width, length) ranges in metres
+    "car": ((1.7, 2.0), (4.0, 4.9)), "truck": ((2.3, 2.6), (6.5, 9.0)),
+    "cyclist": ((0.6, 0.8), (1.6, 1.9)), "pedestrian": ((0.5, 0.8), (0.5, 0.8)),
+    "obstacle": ((0.5, 1.2), (0.5, 1.5)),
+}
+
+
+@dataclass
+class Vehicle:
+    path: np.ndarray          # (P, 2) points PATH_STEP apart
+    s: float                  # start position along the path (m)
+    v: float                  # start speed (m/s)
+    v_des: float              # desired speed (m/s)
+    width: float
+    length: float
+    cls: str = "car"
+    stop_s: float = np.inf    # stop line on the path (m), inf if none
+    light_group: int = -1     # group of that stop line's light, -1 = none
+    brake_at: float = np.inf  # scripted hard braking from this time (s)
+    brake_decel: float = 0.0
+    start_offset: float = 0.0  # lateral offset (m, to the left) from the path at the start
+    start_yaw: float = 0.0     # heading error (rad) at the start
+
+
+@dataclass
+class Walker:
+    start: np.ndarray         # (2,) position at the start of the simulation
+    velocity: np.ndarray      # (2,) m/s once walking
+    walk_from: float          # time (s) the walker starts moving
+    width: float
+    length: float
+
+
+def build_path(centres: list[np.ndarray], extend: float = 200.0) -> np.ndarray:
+    """Concatenate lane centre lines, extend straight past the end, resample PATH_STEP apart."""
+    pts = np.concatenate([c if k == 0 else c[1:] for k, c in enumerate(centres)])
+    d = pts[-1] - pts[-2]
+    pts = np.concatenate([pts, [pts[-1] + d / np.linalg.norm(d) * extend]])
+    length = polyline_lengths(pts)[-1]
+    t = np.arange(0.0, length, PATH_STEP)
+    s = polyline_lengths(pts)
+    return np.stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])], axis=1)
+
+
+def lane_change_path(path_a: np.ndarray, path_b: np.ndarray, s_start: float, length: float) -> np.ndarray:
+    """Path that follows path_a, moves onto path_b over `length` metres from s_start, then follows b."""
+    i0 = int(s_start / PATH_STEP)
+    i1 = min(len(path_a) - 1, i0 + max(2, int(length / PATH_STEP)))
+    d = np.linalg.norm(path_a[i0:i1 + 1, None, :] - path_b[None, :, :], axis=-1)
+    nearest = path_b[d.argmin(axis=1)]
+    u = np.linspace(0, 1, i1 - i0 + 1)[:, None]
+    w = 0.5 - 0.5 * np.cos(np.pi * u)
+    blend = (1 - w) * path_a[i0:i1 + 1] + w * nearest
+    rest = path_b[d[-1].argmin() + 1:]
+    return build_path([np.concatenate([path_a[:i0], blend, rest])], extend=0.0) if len(rest) > 1 else path_a
+
+
+def _curvature(path: np.ndarray) -> np.ndarray:
+    heading = np.unwrap(np.arctan2(*np.gradient(path, axis=0).T[::-1]))
+    return np.abs(np.gradient(heading)) / PATH_STEP
+
+
+def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray, light_change: float,
+             expert_margin: float = 0.8):
+    """Run the world. `lights` (G,) is each group's state at the start (0 green, 1 yellow, 2 red);
+    group 0 turns yellow at `light_change` (s) and red YELLOW_TIME later, group 1 the reverse (it
+    turns green when group 0 is red). Returns records (N_RECORDS, V, 4) = (x, y, yaw, v) of vehicles,
+    (N_RECORDS, W, 4) of walkers, and the light states (N_RECORDS, G)."""
+    V = len(vehicles)
+    P = max(len(v.path) for v in vehicles)
+    paths = np.stack([np.concatenate([v.path, np.repeat(v.path[-1:], P - len(v.path), 0)]) for v in vehicles])
+    curv = np.stack([np.pad(_curvature(v.path), (0, P - len(v.path))) for v in vehicles])
+    s = np.array([v.s for v in vehicles])
+    idx = np.clip((s / PATH_STEP).astype(int), 0, P - 2)
+    xy = paths[np.arange(V), idx].copy()
+    tangent = paths[np.arange(V), idx + 1] - paths[np.arange(V), idx]
+    yaw = np.arctan2(tangent[:, 1], tangent[:, 0])
+    offsets = np.array([x.start_offset for x in vehicles])
+    xy += offsets[:, None] * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
+    yaw = yaw + np.array([x.start_yaw for x in vehicles])
+    v = np.array([x.v for x in vehicles], float)
+    v_des = np.array([x.v_des for x in vehicles])
+    width = np.array([x.width for x in vehicles])
+    length = np.array([x.length for x in vehicles])
+    wheelbase = 0.6 * length
+    stop_s = np.array([x.stop_s for x in vehicles])
+    group = np.array([x.light_group for x in vehicles])
+    brake_at = np.array([x.brake_at for x in vehicles])
+    brake_decel = np.array([x.brake_decel for x in vehicles])
+    is_vehicle_rows = np.arange(V)
+    W = len(walkers)
+    w_start = np.array([w.start for w in walkers]).reshape(W, 2)
+    w_vel = np.array([w.velocity for w in walkers]).reshape(W, 2)
+    w_from = np.array([w.walk_from for w in walkers])
+    w_width = np.array([w.width for w in walkers])
+    window = np.arange(LOOK_AHEAD_POINTS) * CORRIDOR_STRIDE
+    taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+
+    rec_v = np.zeros((N_RECORDS, V, 4))
+    rec_w = np.zeros((N_RECORDS, W, 4))
+    rec_l = np.zeros((N_RECORDS, len(lights)), dtype=np.int8)
+    n_steps = (N_RECORDS - 1) * RECORD_EVERY
+    for step in range(n_steps + 1):
+        t = T_START + step * DT
+        state = light_states(lights, light_change, t)
+        walking = t >= w_from
+        w_xy = w_start + w_vel * np.clip(t - w_from, 0, None)[:, None]
+        if step % RECORD_EVERY == 0:
+            k = step // RECORD_EVERY
+            rec_v[k] = np.stack([xy[:, 0], xy[:, 1], yaw, v], axis=1)
+            w_yaw = np.arctan2(w_vel[:, 1], w_vel[:, 0])
+            rec_w[k] = np.stack([w_xy[:, 0], w_xy[:, 1], w_yaw, np.where(walking, np.linalg.norm(w_vel, axis=1), 0)], 1)
+            rec_l[k] = state
+        if step == n_steps:
+            break
+        # progress along the own path: nearest point in a small window around the last one
+        local = np.clip(idx[:, None] + np.arange(-2, 6), 0, P - 1)
+        rel = paths[is_vehicle_rows[:, None], local] - xy[:, None]
+        idx = np.clip(local[is_vehicle_rows, (rel * rel).sum(-1).argmin(1)], 0, P - 2)
+        s = idx * PATH_STEP
+        # obstacles: every vehicle and walker now; for the expert also where agents are heading
+        heading = np.stack([np.cos(yaw), np.sin(yaw)], 1)
+        vel = heading * v[:, None]
+        w_v = w_vel * walking[:, None]
+        obs_xy = np.concatenate([xy, w_xy])
+        obs_vel = np.concatenate([vel, w_v])
+        obs_half_w = np.concatenate([width, w_width]) / 2
+        obs_half_l = np.concatenate([length / 2, w_width / 2])
+        win = np.clip(idx[:, None] + window, 0, P - 1)                 # (V, K)
+        win_pts = paths[is_vehicle_rows[:, None], win]                  # (V, K, 2)
+        gap, lead_v = _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
+                                     width / 2 + 0.35, length / 2, exclude=np.arange(V))
+        # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane
+        watch = ((obs_xy[1:] - xy[0]) @ heading[0]) > 0
+        pred_xy = (obs_xy[None, 1:] + taus[:, None, None] * obs_vel[None, 1:])[:, watch].reshape(-1, 2)
+        n_watch = int(watch.sum())
+        g_pred, _ = _corridor_gaps(win_pts[:1], win[:1], s[:1], pred_xy, np.zeros_like(pred_xy),
+                                    np.tile(obs_half_w[1:][watch], len(taus)), np.tile(obs_half_l[1:][watch], len(taus)),
+                                    width[:1] / 2 + expert_margin, length[:1] / 2, exclude=None,
+                                    reach=(max(v[0], 4.0) * (np.repeat(taus, n_watch) + 1.0) + 6.0))
+        if g_pred[0] < gap[0]:
+            gap[0], lead_v[0] = g_pred[0], 0.0
+        # lights: red, or yellow and still able to stop comfortably, act as a stopped obstacle
+        ahead = stop_s - s - length / 2
+        light = np.where(group >= 0, state[np.clip(group, 0, None)] if len(state) else 0, 0)
+        stop = (ahead > -0.5) & ((light == 2) | ((light == 1) & (ahead > v ** 2 / (2 * 3.0))))
+        stop_gap = np.where(stop, np.maximum(ahead, 0.05), np.inf)
+        lead_v = np.where(stop_gap < gap, 0.0, lead_v)
+        gap = np.minimum(gap, stop_gap)
+        # desired speed, slower where the path bends ahead (lateral acceleration <= 2 m/s^2)
+        kappa = np.take_along_axis(curv, np.clip(idx[:, None] + np.arange(0, 25, 2), 0, P - 1), 1).max(1)
+        v_goal = np.minimum(v_des, np.sqrt(2.0 / np.maximum(kappa, 1e-4)))
+        acc = idm(v, v_goal, gap, v - lead_v)
+        acc = np.where(t >= brake_at, -brake_decel, acc)
+        # pure pursuit on the path, kinematic bicycle step
+        ld = np.maximum(4.0, 0.9 * v)
+        target = paths[is_vehicle_rows, np.clip(idx + np.round(ld / PATH_STEP).astype(int), 0, P - 1)]
+        rel = target - xy
+        alpha = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
+        steer = np.clip(np.arctan2(2 * wheelbase * np.sin(alpha), ld), -0.6, 0.6)
+        xy = xy + heading * (v * DT)[:, None]
+        yaw = yaw + v / wheelbase * np.tan(steer) * DT
+        v = np.clip(v + acc * DT, 0.0, None)
+    return rec_v, rec_w, rec_l
+
+
+def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length,
+                   exclude, reach=None):
+    """Gap (m) along each vehicle's path to the nearest obstacle inside its corridor, and that
+    obstacle's speed along the path. win_pts (V, K, 2) are path points ahead of each vehicle."""
+    if not len(obs_xy):
+        return np.full(len(s), np.inf), np.zeros(len(s))
+    dx = win_pts[:, :, None, 0] - obs_xy[None, None, :, 0]
+    dy = win_pts[:, :, None, 1] - obs_xy[None, None, :, 1]
+    d2 = dx * dx + dy * dy                                                     # (V, K, O)
+    k = d2.argmin(axis=1)                                                      # (V, O)
+    lateral = np.sqrt(np.take_along_axis(d2, k[:, None], 1)[:, 0])
+    along = np.take_along_axis(win, k, 1) * PATH_STEP - s[:, None]
+    inside = (lateral < half_width[:, None] + obs_half_w[None]) & (along > 0)
+    if exclude is not None:
+        inside[np.arange(len(exclude)), exclude] = False
+    if reach is not None:
+        inside &= along < reach[None]
+    gaps = np.where(inside, along - half_length[:, None] - obs_half_l[None], np.inf)
+    j = gaps.argmin(axis=1)
+    rows = np.arange(len(j))
+    gap = gaps[rows, j]
+    kj = np.clip(k[rows, j], 0, win_pts.shape[1] - 2)
+    tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    lead_v = np.maximum((obs_vel[j] * tangent).sum(1), 0.0)
+    return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
+
+
+def idm(v, v_goal, gap, closing, a_max=1.5, b_comf=2.5, headway=1.2, s0=2.5):
+    """Intelligent driver model acceleration (m/s^2), limited to [-8, a_max]."""
+    s_star = s0 + v * headway + v * closing / (2 * np.sqrt(a_max * b_comf))
+    free = 1 - (v / np.maximum(v_goal, 0.1)) ** 4
+    acc = a_max * (free - (np.maximum(s_star, 0) / gap) ** 2)
+    return np.clip(acc, -8.0, a_max)
+
+
+def light_states(initial: np.ndarray, change_at: float, t: float) -> np.ndarray:
+    """States of the light groups at time t: group 0 goes green -> yellow at change_at -> red;
+    group 1 is red until group 0 is red, then green."""
+    state = np.array(initial, dtype=np.int8)
+    if len(state) and initial[0] == 0 and t >= change_at:
+        state[0] = 1 if t < change_at + YELLOW_TIME else 2
+        if len(state) > 1 and state[0] == 2:
+            state[1] = 0
+    return state

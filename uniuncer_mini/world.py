@@ -1,0 +1,191 @@
+"""Datasets of the synthetic world: generation (parallel, deterministic), the cache, the CLI.
+
+    python -m uniuncer_mini.world --scenes 1000 --seed 0 --split stage1 --out data.npz --plot data.png
+
+Scene i of a dataset is generated from the random stream (seed, split, i), so a dataset does not
+depend on how many workers made it, and the first k scenes of a larger dataset are the k scenes
+of the smaller one.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .config import SPLITS, ConfigError, WorldConfig
+from .observe import observe
+from .scenario import build_scene
+
+# name: (shape per scene, unit / meaning). A = max_agents, M = max_map_elements, L = max_lanes.
+ARRAYS = {
+    "raster": ("(12, H, W) uint8", "BEV raster, channels sensor.CHANNELS, 0..255 evidence; rows along x, columns along y"),
+    "ego_status": ("(4, 8)", "history t-1.5 s..t: command one-hot (left, straight, right, unknown), vx, vy (m/s), ax, ay (m/s^2), own frame"),
+    "ego_past": ("(4, 3)", "ego poses x, y (m), yaw (rad) at t-1.5..t in the current ego frame (last = 0)"),
+    "ego_future": ("(6, 3)", "expert poses at t+0.5..t+3 s"),
+    "command": ("()", "driving command 0 left, 1 straight, 2 right (nuScenes rule on ego_future)"),
+    "agent_box": ("(A, 5)", "x, y, w, l (m), yaw (rad) at t; padding rows are 0"),
+    "agent_class": ("(A,)", "0 car, 1 truck, 2 cyclist, 3 pedestrian, 4 obstacle; -1 padding"),
+    "agent_velocity": ("(A, 2)", "vx, vy (m/s) at t"),
+    "agent_size": ("(A, 2)", "w, l (m)"),
+    "agent_track_id": ("(A,)", "id of the agent across the history frames (-1 padding)"),
+    "agent_vertices": ("(A, 5, 2)", "true BEV vertices: 4 corners (front-left, front-right, rear-right, rear-left) + centre"),
+    "agent_noisy": ("(A, 5, 2)", "vertices as the sensor rendered them at t"),
+    "agent_scale": ("(A, 5, 2)", "Laplace scale b (m) per vertex and axis of that rendering"),
+    "agent_seen": ("(A, 5)", "vertex on a side facing the ego (False: far corner, no return)"),
+    "agent_occluded": ("(A, 5)", "ray from the ego to the vertex blocked by another agent"),
+    "agent_past": ("(A, 4, 3)", "x, y, yaw at t-1.5..t (track history)"),
+    "agent_future": ("(A, 6, 3)", "x, y, yaw at t+0.5..t+3 s"),
+    "agent_artefact": ("(A,)", "stage2 rendering artefact: 0 none, 1 smeared, 2 duplicated"),
+    "phantom_box": ("(8, 5)", "stage2 rendered objects with no label: x, y, w, l, yaw"),
+    "phantom_kind": ("(8,)", "0 phantom, 1 duplicate of a real agent, -1 padding"),
+    "map_points": ("(M, 20, 2)", "true map element polylines (m), clipped to the BEV"),
+    "map_class": ("(M,)", "0 lane divider, 1 road boundary, 2 pedestrian crossing; -1 padding"),
+    "map_noisy": ("(M, 20, 2)", "map vertices as rendered"),
+    "map_scale": ("(M, 20, 2)", "Laplace scale b (m) per vertex and axis"),
+    "map_evidence": ("(M, 20)", "False where worn paint returned nothing"),
+    "map_occluded": ("(M, 20)", "ray to the vertex blocked by an agent"),
+    "lane_points": ("(L, 20, 2)", "lane centre lines in the direction of travel"),
+    "lane_valid": ("(L,)", "lane slot used"),
+    "stop_lines": ("(8, 2, 2)", "stop line segments (m)"),
+    "light_state": ("(8, 10)", "light of each stop line at t-1.5..t+3 s: 0 green, 1 yellow, 2 red, -1 none"),
+    "drivable": ("(8, 128, 2)", "drivable-area polygons (m), near the ego"),
+    "drivable_count": ("(8,)", "vertices used in each polygon (0: unused slot)"),
+    "layout": ("()", "index into config.LAYOUTS"),
+    "event": ("()", "index into scenario.EVENTS"),
+}
+
+
+def generate_scene(cfg: WorldConfig, seed: int, split: str, index: int) -> dict:
+    rng = np.random.default_rng([seed, SPLITS.index(split), index])
+    raw = build_scene(cfg, rng, split)
+    return observe(raw, cfg, rng, split == "stage2")
+
+
+def _generate_chunk(args) -> dict:
+    cfg, seed, split, indices = args
+    return stack([generate_scene(cfg, seed, split, i) for i in indices])
+
+
+def stack(samples: list[dict]) -> dict:
+    return {k: np.stack([s[k] for s in samples]).astype(_dtype(samples[0][k])) for k in samples[0]}
+
+
+def _dtype(x):
+    x = np.asarray(x)
+    return np.float32 if x.dtype == np.float64 else x.dtype
+
+
+def generate(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", workers: int | None = None,
+             progress: bool = True) -> dict:
+    """Dataset dict of stacked arrays (see ARRAYS) for scenes 0..n_scenes-1."""
+    if split not in SPLITS:
+        raise ConfigError(f"split must be one of {SPLITS}, got {split!r}")
+    if n_scenes < 1:
+        raise ConfigError(f"n_scenes must be >= 1, got {n_scenes}")
+    workers = workers or min(os.cpu_count() or 1, 2 if n_scenes >= 64 else 1)
+    chunk = 50
+    jobs = [(cfg, seed, split, range(a, min(n_scenes, a + chunk))) for a in range(0, n_scenes, chunk)]
+    bar = tqdm(total=n_scenes, desc=f"world {split}", unit="scene", disable=not progress, mininterval=1.0)
+    parts = []
+    if workers == 1:
+        for job in jobs:
+            parts.append(_generate_chunk(job))
+            bar.update(len(job[3]))
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            for part, job in zip(pool.map(_generate_chunk, jobs), jobs):
+                parts.append(part)
+                bar.update(len(job[3]))
+    bar.close()
+    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    data["scene_index"] = np.arange(n_scenes)
+    return data
+
+
+def save(data: dict, path: Path, meta: dict, compress: bool = True):
+    """Write atomically: a temporary file in the same folder, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        (np.savez_compressed if compress else np.savez)(tmp, meta=np.array(json.dumps(meta)), **data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load(path) -> tuple[dict, dict]:
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files if k != "meta"}
+        meta = json.loads(str(z["meta"]))
+    return data, meta
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("UNIUNCER_CACHE", Path(__file__).resolve().parent.parent / ".cache" / "worlds"))
+
+
+def dataset(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", progress: bool = True) -> dict:
+    """The dataset for (config, seed, split, n), from the cache when it was made before."""
+    path = cache_dir() / f"{split}_{n_scenes}_s{seed}_{cfg.cache_key(seed, split, n_scenes)}.npz"
+    if path.exists():
+        try:
+            return load(path)[0]
+        except (OSError, ValueError, KeyError):
+            path.unlink()  # a corrupt cache entry is regenerated
+    data = generate(cfg, n_scenes, seed, split, progress=progress)
+    save(data, path, {"world": cfg.to_dict(), "seed": seed, "split": split, "n_scenes": n_scenes})
+    return data
+
+
+def first_scenes(data: dict, k: int) -> list[dict]:
+    return [{name: arr[i] for name, arr in data.items()} for i in range(min(k, len(data["raster"])))]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.world", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, required=True, help="number of scenes to generate (>= 1)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the dataset (default 0)")
+    parser.add_argument("--split", choices=SPLITS, default="stage1",
+                        help="stage1: normal scenes; stage2: hard split with renderer artefacts")
+    parser.add_argument("--out", type=Path, required=True, help="output .npz file (written atomically)")
+    parser.add_argument("--plot", type=Path, help="also write a PNG of the first 8 scenes")
+    parser.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores, at most 2)")
+    parser.add_argument("--config", type=Path, help="JSON file with WorldConfig fields to override")
+    parser.add_argument("--no-compress", action="store_true", help="store uncompressed (faster, larger)")
+    args = parser.parse_args(argv)
+    if args.scenes < 1:
+        parser.error(f"--scenes must be >= 1, got {args.scenes}")
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.out.suffix != ".npz":
+        parser.error(f"--out must end in .npz, got {args.out}")
+    try:
+        cfg = WorldConfig.from_dict(json.loads(args.config.read_text())) if args.config else WorldConfig()
+    except (OSError, json.JSONDecodeError, TypeError) as err:
+        parser.error(f"--config {args.config}: {err}")
+    except ConfigError as err:
+        parser.error(str(err))
+    data = generate(cfg, args.scenes, args.seed, args.split, workers=args.workers)
+    save(data, args.out, {"world": cfg.to_dict(), "seed": args.seed, "split": args.split, "n_scenes": args.scenes},
+         compress=not args.no_compress)
+    print(f"wrote {args.scenes} {args.split} scenes to {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
+    if args.plot:
+        from .plotting import overview
+        overview(first_scenes(data, 8), cfg, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
