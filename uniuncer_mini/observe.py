@@ -65,6 +65,19 @@ def _ego_status(ego: np.ndarray) -> np.ndarray:
     return status
 
 
+def _simplify(poly: np.ndarray, limit: int) -> np.ndarray:
+    """Drop vertices where the outline runs straight on; keep corners; thin curved runs to fit `limit`."""
+    prev, nxt = np.roll(poly, 1, 0) - poly, np.roll(poly, -1, 0) - poly
+    turn = np.abs(np.arctan2(prev[:, 0] * nxt[:, 1] - prev[:, 1] * nxt[:, 0], (prev * nxt).sum(1)))
+    bend = np.pi - turn                          # 0 where the outline goes straight on
+    corner = bend > 0.3
+    curved = np.flatnonzero((bend > 1e-3) & ~corner)
+    budget = max(1, limit - int(corner.sum()))
+    keep = corner.copy()
+    keep[curved[::int(np.ceil(len(curved) / budget)) if len(curved) else 1]] = True
+    return poly[keep] if keep.sum() >= 3 else poly[:: int(np.ceil(len(poly) / limit))]
+
+
 def _drivable(polygons, origin, yaw0, reach=80.0):
     out = np.zeros((MAX_DRIVABLE, DRIVABLE_POINTS, 2), np.float32)
     count = np.zeros(MAX_DRIVABLE, np.int16)
@@ -72,7 +85,7 @@ def _drivable(polygons, origin, yaw0, reach=80.0):
     polys = [p[np.linalg.norm(p, axis=1) < reach] if len(p) > 8 else p for p in polys]
     polys = sorted([p for p in polys if len(p) >= 3], key=lambda p: np.linalg.norm(p, axis=1).min())[:MAX_DRIVABLE]
     for k, p in enumerate(polys):
-        p = p[::int(np.ceil(len(p) / DRIVABLE_POINTS))]
+        p = _simplify(p, DRIVABLE_POINTS)
         out[k, :len(p)], out[k, len(p):], count[k] = p, p[-1], len(p)
     return out, count
 

@@ -1,0 +1,27 @@
+# Quick start:  make run   (the main job)   and   make test   (the test suite).
+# Both create the virtual environment .venv on first use and install environment.txt into it.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench clean-cache
+
+$(STAMP): environment.txt pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; set PYTHON=/path/to/python3.11"; exit 2; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -r environment.txt
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/python -m uniuncer_mini.world --scenes 16 --seed 0 --out results/overview/world.npz --plot results/overview/scenes.png
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/world_speed.py
+
+clean-cache:
+	rm -rf .cache
