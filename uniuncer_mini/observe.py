@@ -43,7 +43,7 @@ def _polylines(cfg, lines, origin, yaw0, limit):
         if closed and _in_bev(cfg, local).all():
             out.append((key, resample_polyline(local, N_POINTS)))
             continue
-        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y):
+        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
             out.append((key, resample_polyline(part, N_POINTS)))
     out.sort(key=lambda kp: np.linalg.norm(kp[1], axis=1).min())
     return out[:limit]
@@ -203,9 +203,13 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
 def _render(cfg, rng, sample, n, past_poses, classes, sides, mcls, m_noisy, evidence, m_occ, stops, states,
             phantoms, stage2) -> np.ndarray:
     r = Raster(cfg)
-    for k in range(len(m_noisy)):
-        weight = np.where(m_occ[k], OCCLUDED_EVIDENCE, 1.0)
-        r.polyline(int(mcls[k]), m_noisy[k], evidence[k], weight)
+    if len(m_noisy):  # all map segments of a class in one call: both ends need evidence
+        ok = evidence[:, :-1] & evidence[:, 1:]
+        weight = np.where(m_occ, OCCLUDED_EVIDENCE, 1.0)
+        weight = 0.5 * (weight[:, :-1] + weight[:, 1:])
+        for c in np.unique(mcls):
+            sel = ok & (mcls == c)[:, None]
+            r.segments(int(c), m_noisy[:, :-1][sel], m_noisy[:, 1:][sel], weight[sel])
     for seg, st in zip(stops, states):
         if st[CURRENT] in (1, 2):
             r.segments(3, seg[:1], seg[1:], 1.0 if st[CURRENT] == 2 else 0.5)

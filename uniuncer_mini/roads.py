@@ -13,6 +13,7 @@ import numpy as np
 from .geometry import densify, polyline_lengths
 
 LANE_WIDTH = 3.5
+REACH = 120.0  # roads run this far (m) from the layout's origin; the ego starts near it
 MAP_CLASSES = ("lane_divider", "road_boundary", "ped_crossing")
 
 
@@ -104,8 +105,8 @@ def crossing(centre, direction, length, width=3.0) -> np.ndarray:
 def straight(rng) -> RoadMap:
     m = RoadMap("straight")
     n_fwd, n_bwd = int(rng.integers(1, 4)), int(rng.integers(1, 3))
-    fwd, _ = add_road(m, line((-200, 0), (200, 0)), n_fwd, n_bwd)
-    m.ego_starts = [(lane, 190.0, 210.0) for lane in fwd]
+    fwd, _ = add_road(m, line((-REACH, 0), (REACH, 0)), n_fwd, n_bwd)
+    m.ego_starts = [(lane, REACH - 10, REACH + 10) for lane in fwd]
     m.speed_limit = float(rng.uniform(9, 15))
     if rng.random() < 0.5:  # a mid-block crossing ahead of the ego
         x = float(rng.uniform(12, 35))
@@ -119,12 +120,12 @@ def curve(rng) -> RoadMap:
     sign = 1.0 if rng.random() < 0.5 else -1.0  # left or right bend
     angle = np.linspace(0, np.pi / 2, max(20, int(radius * np.pi / 2)))
     arc = np.stack([radius * np.sin(angle), sign * radius * (1 - np.cos(angle))], axis=1)
-    lead_in = line((-200, 0), (0, 0))
+    lead_in = line((-REACH, 0), (0, 0))
     exit_dir = np.array([0.0, sign])
-    lead_out = line(arc[-1], arc[-1] + 200 * exit_dir)
+    lead_out = line(arc[-1], arc[-1] + REACH * exit_dir)
     ref = densify(np.concatenate([lead_in[:-1], arc[:-1], lead_out]), 1.0)
     fwd, _ = add_road(m, ref, int(rng.integers(1, 3)), int(rng.integers(1, 3)))
-    m.ego_starts = [(lane, 170.0, 205.0) for lane in fwd]
+    m.ego_starts = [(lane, REACH - 30, REACH + 5) for lane in fwd]
     m.speed_limit = float(rng.uniform(9, 14))
     return m
 
@@ -139,7 +140,7 @@ def _junction(m: RoadMap, rng, arms: list, n_lanes: int, lights: bool, with_cros
     for a, u in enumerate(arms):
         u = np.asarray(u, float)
         # reference line of the arm runs towards the centre: lanes to its right come in
-        ref = line(u * 200, u * half)
+        ref = line(u * REACH, u * half)
         fwd, bwd = add_road(m, ref, n_lanes, n_lanes)
         incoming[a], outgoing[a] = fwd, bwd
         for lane in fwd:
@@ -197,7 +198,7 @@ def merge(rng) -> RoadMap:
     m = RoadMap("merge")
     w = LANE_WIDTH
     n_fwd = int(rng.integers(1, 3))
-    fwd, _ = add_road(m, line((-200, 0), (200, 0)), n_fwd, int(rng.integers(1, 3)), boundary_right=False)
+    fwd, _ = add_road(m, line((-REACH, 0), (REACH, 0)), n_fwd, int(rng.integers(1, 3)), boundary_right=False)
     y_main = -(n_fwd - 0.5) * w   # centre of the rightmost main lane
     y_acc = y_main - w            # centre of the acceleration lane
     x_par, x_end = float(rng.uniform(-25, 0)), float(rng.uniform(25, 45))
@@ -214,12 +215,12 @@ def merge(rng) -> RoadMap:
     ramp_left = offset(densify(ramp, 1.0), w / 2)
     m.drivable.append(np.concatenate([ramp_right, ramp_left[::-1]]))
     edge = -n_fwd * w
-    m.boundaries += [ramp_right, line((-200, edge), (x_par - 10, edge)), line((x_end + 30, edge), (200, edge))]
+    m.boundaries += [ramp_right, line((-REACH, edge), (x_par - 10, edge)), line((x_end + 30, edge), (REACH, edge))]
     m.boundaries.append(offset(densify(ramp_in, 1.0), w / 2))
     m.dividers.append(line((x_par, edge), (x_end, edge)))
     m.sidewalks.append(offset(densify(ramp, 1.0), -w / 2 - 1.5))
     s_par = polyline_lengths(m.lanes[r].centre)[np.argmin(np.abs(m.lanes[r].centre[:, 0] - x_par))]
-    m.ego_starts = [(r, s_par - 5, s_par + 20), (rightmost, 195.0 + x_par, 215.0 + x_par)]
+    m.ego_starts = [(r, s_par - 5, s_par + 20), (rightmost, REACH - 5 + x_par, REACH + 15 + x_par)]
     m.speed_limit = float(rng.uniform(10, 15))
     return m
 

@@ -101,11 +101,6 @@ class Raster:
         pts = a[seg] + (b - a)[seg] * frac[:, None]
         self.points(channel, pts, np.broadcast_to(np.asarray(weight, float), len(a))[seg])
 
-    def polyline(self, channel: int, pts: np.ndarray, keep: np.ndarray | None = None, weight=1.0):
-        ok = np.ones(len(pts) - 1, bool) if keep is None else (keep[:-1] & keep[1:])
-        w = np.broadcast_to(np.asarray(weight, float), len(pts))
-        self.segments(channel, pts[:-1][ok], pts[1:][ok], (0.5 * (w[:-1] + w[1:]))[ok])
-
     def render(self, n_channels: int) -> np.ndarray:
         out = np.zeros(n_channels * self.h * self.w)
         if self.chunks:

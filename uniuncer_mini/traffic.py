@@ -21,6 +21,7 @@ T_START = -1.5            # time of the first record (s)
 PATH_STEP = 1.0           # metres between path points
 CORRIDOR_STRIDE = 2       # path points skipped when looking for obstacles
 LOOK_AHEAD_POINTS = 35    # obstacle search window along the path (x stride x step = 70 m)
+PATH_KEEP = 180           # path points kept per vehicle: 4.5 s at 15 m/s + the 70 m obstacle window
 YELLOW_TIME = 2.0         # a light stays yellow this long before red
 CLASS_SIZE = {            # (width, length) ranges in metres
     "car": ((1.7, 2.0), (4.0, 4.9)), "truck": ((2.3, 2.6), (6.5, 9.0)),
@@ -91,10 +92,13 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     turns green when group 0 is red). Returns records (N_RECORDS, V, 4) = (x, y, yaw, v) of vehicles,
     (N_RECORDS, W, 4) of walkers, and the light states (N_RECORDS, G)."""
     V = len(vehicles)
-    P = max(len(v.path) for v in vehicles)
-    paths = np.stack([np.concatenate([v.path, np.repeat(v.path[-1:], P - len(v.path), 0)]) for v in vehicles])
-    curv = np.stack([np.pad(_curvature(v.path), (0, P - len(v.path))) for v in vehicles])
-    s = np.array([v.s for v in vehicles])
+    # only the stretch of each path a vehicle can reach in the simulated time (plus look-ahead) matters
+    first = np.array([max(0, int(v.s / PATH_STEP) - 5) for v in vehicles])
+    cut = [v.path[f:f + PATH_KEEP] for v, f in zip(vehicles, first)]
+    P = max(len(c) for c in cut)
+    paths = np.stack([np.concatenate([c, np.repeat(c[-1:], P - len(c), 0)]) for c in cut])
+    curv = np.stack([np.pad(_curvature(c), (0, P - len(c))) for c in cut])
+    s = np.array([v.s for v in vehicles]) - first * PATH_STEP
     idx = np.clip((s / PATH_STEP).astype(int), 0, P - 2)
     xy = paths[np.arange(V), idx].copy()
     tangent = paths[np.arange(V), idx + 1] - paths[np.arange(V), idx]
@@ -107,7 +111,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     width = np.array([x.width for x in vehicles])
     length = np.array([x.length for x in vehicles])
     wheelbase = 0.6 * length
-    stop_s = np.array([x.stop_s for x in vehicles])
+    stop_s = np.array([x.stop_s for x in vehicles]) - first * PATH_STEP
     group = np.array([x.light_group for x in vehicles])
     brake_at = np.array([x.brake_at for x in vehicles])
     brake_decel = np.array([x.brake_decel for x in vehicles])

@@ -1,0 +1,47 @@
+"""Benchmark of the world generator: scenes per second, memory and disk size of a dataset.
+
+    python benchmarks/world_speed.py [--scenes 10000] [--workers 2]
+
+Prints one JSON object; the README quotes its figures. Goals (issue 2): 10 000 scenes in at most
+60 s on 2 cores, a 10 000-scene dataset in at most 1 GB.
+"""
+import argparse
+import json
+import os
+import tempfile
+import time
+
+from uniuncer_mini.baselines import world_statistics
+from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.world import generate, save
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, default=10_000)
+    parser.add_argument("--workers", type=int, default=os.cpu_count())
+    args = parser.parse_args()
+    cfg = WorldConfig()
+    t0 = time.perf_counter()
+    data = generate(cfg, args.scenes, seed=0, workers=args.workers, progress=False)
+    gen_s = time.perf_counter() - t0
+    memory = sum(a.nbytes for a in data.values())
+    sizes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for compress in (True, False):
+            path = os.path.join(tmp, f"d{int(compress)}.npz")
+            t1 = time.perf_counter()
+            save(data, path, {"world": cfg.to_dict()}, compress=compress)
+            sizes["compressed" if compress else "uncompressed"] = (os.path.getsize(path), time.perf_counter() - t1)
+    print(json.dumps({
+        "scenes": args.scenes, "workers": args.workers, "cores": os.cpu_count(),
+        "generate_s": round(gen_s, 1), "scenes_per_s": round(args.scenes / gen_s, 1),
+        "memory_mb": round(memory / 1e6, 1),
+        "disk_compressed_mb": round(sizes["compressed"][0] / 1e6, 1), "save_compressed_s": round(sizes["compressed"][1], 1),
+        "disk_uncompressed_mb": round(sizes["uncompressed"][0] / 1e6, 1),
+        "world_statistics": world_statistics(data),
+    }, indent=1))
+
+
+if __name__ == "__main__":
+    main()
