@@ -11,9 +11,28 @@ import os
 import tempfile
 import time
 
+import numpy as np
+
 from uniuncer_mini.baselines import world_statistics
 from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.observe import observe
+from uniuncer_mini.scenario import build_scene
 from uniuncer_mini.world import generate, save
+
+
+def stage_times(cfg: WorldConfig, n: int = 300) -> dict:
+    """Median milliseconds per scene, on one core, of simulating a scene and of observing it."""
+    build, obs = [], []
+    for i in range(n):
+        rng = np.random.default_rng([99, 0, i])
+        t0 = time.perf_counter()
+        raw = build_scene(cfg, rng)
+        t1 = time.perf_counter()
+        observe(raw, cfg, rng, False)
+        t2 = time.perf_counter()
+        build.append(t1 - t0)
+        obs.append(t2 - t1)
+    return {"build_scene_ms": round(1e3 * float(np.median(build)), 2), "observe_ms": round(1e3 * float(np.median(obs)), 2)}
 
 
 def main():
@@ -39,6 +58,7 @@ def main():
         "memory_mb": round(memory / 1e6, 1),
         "disk_compressed_mb": round(sizes["compressed"][0] / 1e6, 1), "save_compressed_s": round(sizes["compressed"][1], 1),
         "disk_uncompressed_mb": round(sizes["uncompressed"][0] / 1e6, 1),
+        "one_core_median": stage_times(cfg),
         "world_statistics": world_statistics(data),
     }, indent=1))
 

@@ -120,7 +120,7 @@ for k in range(5):
     ax.plot(-true_v[k, 1], true_v[k, 0], "k+")
     ax.plot(-noisy_v[k, 1], noisy_v[k, 0], "o", color=colour)
 ax.annotate("to the ego", xy=(-box[1] * 0.9, box[0] * 0.9), xytext=(-box[1], box[0]),
-            arrowprops=dict(arrowstyle="<-"), fontsize=8)
+            arrowprops=dict(arrowstyle="->"), fontsize=8)
 ax.set_aspect("equal")
 ax.set_title("true (+) and rendered (o) vertices, ±b boxes\ngreen: facing the ego, red: far side", fontsize=9);
 

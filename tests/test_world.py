@@ -1,5 +1,6 @@
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,3 +177,9 @@ def test_cache_returns_the_same_dataset_without_generating(monkeypatch):
     for k in first:
         np.testing.assert_array_equal(first[k], second[k])
     assert WorldConfig().cache_key(2, "stage1", 3) != WorldConfig(noise_base=0.2).cache_key(2, "stage1", 3)
+
+
+def test_readme_documents_every_array():
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    for name, (shape, meaning) in world.ARRAYS.items():
+        assert f"| `{name}` | {shape} | {meaning} |" in readme, name
