@@ -39,7 +39,7 @@ def _polylines(cfg, lines, origin, yaw0, limit):
         near = np.flatnonzero(_in_bev(cfg, local, 3))
         if not len(near):
             continue
-        closed = np.allclose(pts[0], pts[-1])
+        closed = np.array_equal(pts[0], pts[-1])  # crossings repeat their first corner
         if closed and _in_bev(cfg, local).all():
             out.append((key, resample_polyline(local, N_POINTS)))
             continue

@@ -117,6 +117,7 @@ def save(data: dict, path: Path, meta: dict, compress: bool = True):
     os.close(fd)
     try:
         (np.savez_compressed if compress else np.savez)(tmp, meta=np.array(json.dumps(meta)), **data)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a dataset is meant to be shared
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
