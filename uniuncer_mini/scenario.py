@@ -53,7 +53,7 @@ def _size(cls: str, rng) -> tuple[float, float]:
     return float(rng.uniform(w0, w1)), float(rng.uniform(l0, l1))
 
 
-def _vehicle(road, path, s, cls, rng, v_des):
+def _vehicle(path, s, cls, rng, v_des):
     w, l = _size(cls, rng)
     return Vehicle(path=path, s=s, v=v_des * float(rng.uniform(0.75, 1.0)), v_des=v_des, width=w, length=l, cls=cls)
 
@@ -137,7 +137,7 @@ def _try_scene(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> RawScen
                 v_des = (5.0 if cls == "cyclist" else speed * (0.85 if cls == "truck" else 1.0)) * float(rng.uniform(0.8, 1.1))
                 veh_route = _route(road, lane_id, rng)
                 veh_path = build_path([road.lanes[k].centre for k in veh_route])
-                veh = _vehicle(road, veh_path, s_pos, cls, rng, v_des)
+                veh = _vehicle(veh_path, s_pos, cls, rng, v_des)
                 ln_left, ln_right = ln.neighbours
                 if rng.random() < cfg.lane_change_rate and max(ln_left, ln_right) >= 0 and not own:
                     tgt = ln_left if ln_left >= 0 else ln_right
@@ -150,7 +150,7 @@ def _try_scene(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> RawScen
 
     if event == "brake":  # a lead vehicle on the ego's path brakes hard
         cls = "car" if rng.random() < 0.8 else "truck"
-        lead = _vehicle(road, path, s_start + ego.length / 2 + 8 + v0 * float(rng.uniform(1.0, 1.8)), cls, rng, v0)
+        lead = _vehicle(path, s_start + ego.length / 2 + 8 + v0 * float(rng.uniform(1.0, 1.8)), cls, rng, v0)
         lead.v = v0
         lead.brake_at, lead.brake_decel = t_event, float(rng.uniform(3.0, 5.5))
         vehicles.append(lead)
@@ -160,7 +160,7 @@ def _try_scene(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> RawScen
             src = len(road.lanes) - 1 if lane != len(road.lanes) - 1 else road.lanes[lane].neighbours[0]
         src_path = build_path([road.lanes[k].centre for k in _route(road, src, rng)])
         s_src = _point_s(src_path, path[int(s_start)]) + float(rng.uniform(4, 14))
-        veh = _vehicle(road, src_path, s_src, "car", rng, v0 * float(rng.uniform(0.8, 1.0)))
+        veh = _vehicle(src_path, s_src, "car", rng, v0 * float(rng.uniform(0.8, 1.0)))
         veh.v = veh.v_des
         s_change = s_src + veh.v * (t_event - T_START)
         veh.path = lane_change_path(src_path, path, s_change, max(12.0, veh.v * float(rng.uniform(2.0, 3.0))))

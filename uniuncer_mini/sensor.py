@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import WorldConfig
+from .geometry import segments_cross
 
 CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
@@ -39,17 +40,9 @@ def occlusion(points: np.ndarray, boxes: np.ndarray, owner: np.ndarray | None = 
     that does not belong to the point itself (owner: (N,) box index or -1)."""
     if not len(boxes) or not len(points):
         return np.zeros(len(points), dtype=bool)
-    e0 = boxes.reshape(-1, 2)
-    e1 = np.roll(boxes, -1, axis=1).reshape(-1, 2)
-    q0, q1 = e0[None], e1[None]
-    p1 = points[:, None]
-
-    def cross(o, a, b):
-        return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
-    zero = np.zeros((1, 1, 2))
-    d1, d2 = cross(q0, q1, zero), cross(q0, q1, p1)
-    d3, d4 = cross(zero, p1, q0), cross(zero, p1, q1)
-    hits = (d1 * d2 < 0) & (d3 * d4 < 0)                      # (N, B*4)
+    e0 = boxes.reshape(-1, 2)[None]
+    e1 = np.roll(boxes, -1, axis=1).reshape(-1, 2)[None]
+    hits = segments_cross(np.zeros((1, 1, 2)), points[:, None], e0, e1)   # (N, B*4)
     if owner is not None:
         hits &= np.repeat(np.arange(len(boxes)), 4)[None] != owner[:, None]
     return hits.any(axis=1)

@@ -115,7 +115,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     group = np.array([x.light_group for x in vehicles])
     brake_at = np.array([x.brake_at for x in vehicles])
     brake_decel = np.array([x.brake_decel for x in vehicles])
-    is_vehicle_rows = np.arange(V)
+    rows = np.arange(V)
     W = len(walkers)
     w_start = np.array([w.start for w in walkers]).reshape(W, 2)
     w_vel = np.array([w.velocity for w in walkers]).reshape(W, 2)
@@ -143,8 +143,8 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
             break
         # progress along the own path: nearest point in a small window around the last one
         local = np.clip(idx[:, None] + np.arange(-2, 6), 0, P - 1)
-        rel = paths[is_vehicle_rows[:, None], local] - xy[:, None]
-        idx = np.clip(local[is_vehicle_rows, (rel * rel).sum(-1).argmin(1)], 0, P - 2)
+        rel = paths[rows[:, None], local] - xy[:, None]
+        idx = np.clip(local[rows, (rel * rel).sum(-1).argmin(1)], 0, P - 2)
         s = idx * PATH_STEP
         # obstacles: every vehicle and walker now; for the expert also where agents are heading
         heading = np.stack([np.cos(yaw), np.sin(yaw)], 1)
@@ -155,7 +155,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         obs_half_w = np.concatenate([width, w_width]) / 2
         obs_half_l = np.concatenate([length / 2, w_width / 2])
         win = np.clip(idx[:, None] + window, 0, P - 1)                 # (V, K)
-        win_pts = paths[is_vehicle_rows[:, None], win]                  # (V, K, 2)
+        win_pts = paths[rows[:, None], win]                  # (V, K, 2)
         gap, lead_v = _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
                                      width / 2 + 0.35, length / 2, exclude=np.arange(V))
         # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane
@@ -182,7 +182,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         acc = np.where(t >= brake_at, -brake_decel, acc)
         # pure pursuit on the path, kinematic bicycle step
         ld = np.maximum(4.0, 0.9 * v)
-        target = paths[is_vehicle_rows, np.clip(idx + np.round(ld / PATH_STEP).astype(int), 0, P - 1)]
+        target = paths[rows, np.clip(idx + np.round(ld / PATH_STEP).astype(int), 0, P - 1)]
         rel = target - xy
         alpha = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
         steer = np.clip(np.arctan2(2 * wheelbase * np.sin(alpha), ld), -0.6, 0.6)
