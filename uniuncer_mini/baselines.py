@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from .config import LAYOUTS
 from .observe import COMMANDS, N_FUT
@@ -43,3 +44,26 @@ def world_statistics(data: dict) -> dict:
         "cv_l2_stp3": stp3(mean_step),
         "cv_l2_step": {f"{h // 2}s": float(mean_step[h - 1]) for h in HORIZONS},
     }
+
+
+class EgoMLP(torch.nn.Module):
+    """The AD-MLP idea: plan from the ego-status history alone (no perception), one trajectory per
+    command; scored by the same metric code as the model."""
+
+    def __init__(self, hidden: int = 128, history: int = 4, features: int = 8):
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(history * features, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, len(COMMANDS) * N_FUT * 2))
+
+    def forward(self, batch: dict) -> dict:
+        traj = self.net(batch["ego_status"].flatten(1)).unflatten(-1, (len(COMMANDS), 1, N_FUT, 2))
+        return {"trajectories": traj, "mode_logits": torch.zeros(traj.shape[:3])}
+
+    @staticmethod
+    def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
+        return out["trajectories"][torch.arange(len(command)), command.long(), 0]
+
+    def loss_terms(self, out: dict, batch: dict) -> dict:
+        plan = self.select_plan(out, batch["command"])
+        return {"plan_reg": (plan - batch["ego_future"][..., :2]).abs().mean()}

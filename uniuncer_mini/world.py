@@ -12,7 +12,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import SPLITS, ConfigError, WorldConfig
+from .files import atomic_write
 from .observe import observe
 from .scenario import build_scene
 
@@ -110,18 +110,9 @@ def generate(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", 
 
 
 def save(data: dict, path: Path, meta: dict, compress: bool = True):
-    """Write atomically: a temporary file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        (np.savez_compressed if compress else np.savez)(tmp, meta=np.array(json.dumps(meta)), **data)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a dataset is meant to be shared
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    """Write atomically (files.atomic_write)."""
+    writer = np.savez_compressed if compress else np.savez
+    atomic_write(path, lambda tmp: writer(tmp, meta=np.array(json.dumps(meta)), **data), suffix=".tmp.npz")
 
 
 def load(path) -> tuple[dict, dict]:

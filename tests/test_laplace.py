@@ -1,0 +1,62 @@
+"""The Laplace head and scores against torch.distributions.Laplace and Monte Carlo."""
+import numpy as np
+import pytest
+import torch
+
+from uniuncer_mini import laplace
+
+
+def test_nll_matches_torch_distributions():
+    g = torch.Generator().manual_seed(0)
+    mu, y = torch.randn(1000, generator=g) * 3, torch.randn(1000, generator=g) * 3
+    b = torch.rand(1000, generator=g) * 2 + 1e-3
+    reference = -torch.distributions.Laplace(mu, b).log_prob(y)
+    torch.testing.assert_close(laplace.nll(mu, b, y), reference, rtol=1e-5, atol=1e-5)
+
+
+def test_crps_matches_monte_carlo():
+    rng = np.random.default_rng(0)
+    for mu, b, y in ((0.0, 1.0, 0.3), (2.0, 0.2, 1.1), (-1.0, 3.0, 4.0)):
+        x, x2 = rng.laplace(mu, b, 400_000), rng.laplace(mu, b, 400_000)
+        monte_carlo = np.mean(np.abs(x - y)) - 0.5 * np.mean(np.abs(x - x2))
+        assert laplace.crps(mu, b, y) == pytest.approx(monte_carlo, rel=0.01, abs=0.003)
+    t = laplace.crps(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(0.3))
+    assert float(t) == pytest.approx(laplace.crps(0.0, 1.0, 0.3))
+
+
+def test_pit_matches_torch_cdf():
+    mu, b, y = np.array([0.0, 1.0, -2.0]), np.array([1.0, 0.5, 2.0]), np.array([0.5, 0.0, -2.0])
+    reference = torch.distributions.Laplace(torch.tensor(mu), torch.tensor(b)).cdf(torch.tensor(y)).numpy()
+    np.testing.assert_allclose(laplace.pit(mu, b, y), reference, atol=1e-12)
+
+
+@pytest.mark.parametrize("activation", laplace.SCALE_ACTIVATIONS)
+def test_scales_strictly_positive(activation):
+    raw = torch.tensor([-1e4, -100.0, -10.0, 0.0, 10.0, 1e4])
+    b = laplace.positive_scale(raw, activation)
+    assert torch.all(b > 0) and torch.all(torch.isfinite(b))
+    if activation == "clamp":
+        assert b.min() == pytest.approx(laplace.CLAMP_MIN) and b.max() == pytest.approx(5.0)
+
+
+def test_head_shapes_and_deterministic_variant():
+    head = laplace.LaplaceHead(16, n_loc=6, n_vertices=5, laplace=True)
+    loc, b = head(torch.randn(3, 7, 16))
+    assert loc.shape == (3, 7, 6) and b.shape == (3, 7, 5, 2) and torch.all(b > 0)
+    loc, b = laplace.LaplaceHead(16, 6, 5, laplace=False)(torch.randn(3, 7, 16))
+    assert loc.shape == (3, 7, 6) and b is None
+
+
+def test_calibrated_data_scores_nominal_coverage():
+    rng = np.random.default_rng(1)
+    b = rng.uniform(0.1, 2.0, 200_000)
+    mu = rng.normal(0, 5, b.size)
+    y = mu + rng.laplace(0, b)
+    s = laplace.scores(mu, b, y, true_scale=b)
+    assert s["cov50"] == pytest.approx(0.5, abs=0.005)
+    assert s["cov90"] == pytest.approx(0.9, abs=0.005)
+    assert s["miscal"] < 0.005
+    assert s["spearman"] == pytest.approx(1.0)
+    # over-confident predictions (b halved) under-cover and score a worse NLL
+    worse = laplace.scores(mu, b / 2, y)
+    assert worse["cov50"] < 0.4 and worse["nll"] > s["nll"] and worse["miscal"] > 0.05

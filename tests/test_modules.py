@@ -1,0 +1,129 @@
+"""The gate, the fusion module, Hungarian matching and the model's geometry, against references."""
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.fusion import UncertaintyFusion
+from uniuncer_mini.gate import UncertaintyGate
+from uniuncer_mini.geometry import box_to_vertices
+from uniuncer_mini.matching import match, vertex_cost
+from uniuncer_mini.model import DYNAMIC_CHANNELS, MiniSparseDrive, ModelConfig, box_vertices
+from uniuncer_mini.train import planning_anchors, to_batch
+from uniuncer_mini.world import generate
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return generate(WorldConfig(), 6, seed=5, progress=False)
+
+
+def _model(scenes, **flags):
+    torch.manual_seed(0)
+    anchors = planning_anchors(scenes["ego_future"], scenes["command"], 6, 0)
+    return MiniSparseDrive(ModelConfig(**flags), anchors).eval()
+
+
+def test_gate_shapes_range_and_bias():
+    q = torch.randn(3, 10, 16)
+    g = UncertaintyGate(16, steps=4, target="temporal")(q)
+    assert g.shape == (3, 4) and torch.all((g > 0) & (g < 1))
+    g = UncertaintyGate(16, steps=4, target="ego", features=8)(q)
+    assert g.shape == (3, 4, 8) and torch.all((g > 0) & (g < 1))
+    code = UncertaintyGate(16, 4, "temporal", bias_init=1.0)
+    torch.nn.init.zeros_(code.gate.weight)
+    assert torch.allclose(code(q), torch.sigmoid(torch.tensor(1.0)).expand(3, 4))
+    history = torch.ones(3, 5, 4, 16)
+    gated = UncertaintyGate.apply(torch.tensor([[0.0, 0.5, 1.0, 1.0]]).expand(3, 4), history)
+    assert gated[:, :, 0].abs().sum() == 0 and torch.allclose(gated[:, :, 1], torch.full((3, 5, 16), 0.5))
+
+
+def _close_gate(model):
+    torch.nn.init.zeros_(model.gate.gate.weight)
+    torch.nn.init.constant_(model.gate.gate.bias, -1e4)   # sigmoid -> 0: the gate removes all history
+
+
+def test_a_closed_temporal_gate_removes_history(scenes):
+    model = _model(scenes, s_uncer=True, d_uncer=True, uncer_gate=True, gate_target="temporal")
+    batch = to_batch(scenes, slice(0, 4))
+    altered = dict(batch, raster=batch["raster"].clone())
+    past = [c for pair in DYNAMIC_CHANNELS[:-1] for c in pair]
+    altered["raster"][:, past] = torch.rand_like(altered["raster"][:, past])
+    with torch.no_grad():
+        open_a, open_b = model(batch)["trajectories"], model(altered)["trajectories"]
+        assert not torch.allclose(open_a, open_b)       # with the gate open, the past frames matter
+        _close_gate(model)
+        torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])
+
+
+def test_a_closed_ego_gate_removes_ego_status(scenes):
+    model = _model(scenes, d_uncer=True, uncer_gate=True, gate_target="ego")
+    batch = to_batch(scenes, slice(0, 4))
+    altered = dict(batch, ego_status=batch["ego_status"] + torch.randn_like(batch["ego_status"]))
+    with torch.no_grad():
+        assert not torch.allclose(model(batch)["trajectories"], model(altered)["trajectories"])
+        _close_gate(model)
+        assert model(batch)["gate"].shape == (4, 4, 8)
+        torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])
+
+
+@pytest.mark.parametrize("fusion_input", ["vertices", "scale"])
+def test_fusion_shapes_and_attention(fusion_input):
+    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, fusion_input=fusion_input)
+    q, mu, b = torch.randn(2, 7, 16), torch.randn(2, 7, 20, 2) * 10, torch.rand(2, 7, 20, 2) + 0.1
+    out = fusion("map", q, mu, b)
+    assert out.shape == q.shape
+    weights = fusion.last_weights["map"]
+    assert weights.shape == (2, 7, 7) and torch.allclose(weights.sum(-1), torch.ones(2, 7))
+    out_agent = fusion("agent", torch.randn(2, 3, 16), mu[:, :3, :5], b[:, :3, :5])
+    assert out_agent.shape == (2, 3, 16)
+    # the fused queries depend on the scales
+    assert not torch.allclose(out, fusion("map", q, mu, b * 3))
+
+
+def test_box_vertices_match_geometry():
+    boxes = np.array([[1.0, 2.0, 1.8, 4.5, 0.3], [-5.0, 0.5, 0.6, 0.6, -2.5], [10.0, -3.0, 2.5, 10.0, 3.1]])
+    torch.testing.assert_close(box_vertices(torch.tensor(boxes)), torch.tensor(box_to_vertices(boxes)))
+
+
+def test_hungarian_matching_equals_brute_force():
+    g = torch.Generator().manual_seed(3)
+    for trial in range(20):
+        n_q, n_g = 5, int(torch.randint(1, 5, (1,), generator=g))
+        logits = torch.randn(1, n_q, 4, generator=g)
+        pred = torch.randn(1, n_q, 3, 2, generator=g) * 3
+        gt_class = torch.full((1, 6), -1)
+        slots = torch.randperm(6, generator=g)[:n_g]
+        gt_class[0, slots] = torch.randint(0, 3, (n_g,), generator=g)
+        gt = torch.randn(1, 6, 3, 2, generator=g) * 3
+        symmetric = trial % 2 == 0
+        (q, s, _), = match(logits, pred, gt_class, gt, symmetric)
+        geo, _ = vertex_cost(pred[0], gt[0, slots], symmetric)
+        cost = (geo - 2.0 * logits[0].softmax(-1)[:, gt_class[0, slots]]).numpy()
+        best = min(sum(cost[p[j], j] for j in range(n_g)) for p in itertools.permutations(range(n_q), n_g))
+        column = {int(slot): j for j, slot in enumerate(slots)}
+        assert sum(cost[qi, column[si]] for qi, si in zip(q, s)) == pytest.approx(best, abs=1e-5)
+
+
+def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
+    model = _model(scenes, s_uncer=True, d_uncer=True, uncertainty_source="oracle")
+    batch = to_batch(scenes, slice(0, 2))
+    seen = {}
+    original = model.fusion.forward
+
+    def spy(branch, q, mu, b):
+        seen[branch] = b
+        return original(branch, q, mu, b)
+    monkeypatch.setattr(model.fusion, "forward", spy)
+    with torch.no_grad():
+        out = model(batch)
+    for i, (q, g, rev) in enumerate(out["agent_matches"]):
+        torch.testing.assert_close(seen["agent"][i, q], batch["agent_scale"][i, g])
+    for i, (q, g, rev) in enumerate(out["map_matches"]):
+        true = batch["map_scale"][i, g]
+        true = torch.where(torch.as_tensor(rev)[:, None, None], true.flip(-2), true)
+        torch.testing.assert_close(seen["map"][i, q], true)
+    with pytest.raises(ValueError, match="oracle"):
+        model({"raster": batch["raster"], "ego_status": batch["ego_status"]})

@@ -1,0 +1,99 @@
+"""One experiment end to end with the smoke preset: files, learning, determinism, bad input."""
+import json
+import math
+
+import pytest
+
+from uniuncer_mini import losses, run
+from uniuncer_mini.config import ConfigError
+from uniuncer_mini.losses import NonFiniteLoss
+from uniuncer_mini.runconfig import RunConfig
+
+PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
+UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman")]
+TIMINGS = ("data_s", "train_s", "eval_s", "total_s", "fps")
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    cfg = RunConfig(preset="smoke", s_uncer=True, d_uncer=True, uncer_gate=True, epochs=4, out=str(out))
+    return cfg, run.run_experiment(cfg, progress=False), out
+
+
+def test_full_run_writes_a_complete_folder(full_run):
+    cfg, metrics, out = full_run
+    assert {p.name for p in out.iterdir()} >= {"config.json", "metrics.json", "log.csv", "last.pt", "best.pt",
+                                               "per_scene.npz"}
+    assert RunConfig.from_dict(json.loads((out / "config.json").read_text())) == cfg
+    stored = json.loads((out / "metrics.json").read_text())
+    for name in PLANNING + UNCERTAINTY + ["map_precision", "agent_recall", "params_m", "fps"]:
+        assert name in stored and math.isfinite(stored[name]), name
+    assert stored["test_scenes"] == 24
+
+
+def test_smoke_loss_decreases(full_run):
+    rows = (full_run[2] / "log.csv").read_text().splitlines()
+    header, first, last = rows[0].split(","), rows[1].split(","), rows[-1].split(",")
+    loss = header.index("loss")
+    assert len(rows) == 1 + 4 and float(last[loss]) < 0.8 * float(first[loss])
+
+
+def test_same_config_same_metrics(full_run, tmp_path):
+    cfg, metrics, _ = full_run
+    again = run.run_experiment(RunConfig(**{**cfg.to_dict(), "out": str(tmp_path / "again")}), progress=False)
+    for name, value in metrics.items():
+        if name not in TIMINGS:
+            assert again[name] == value or (value != value and again[name] != again[name]), name
+
+
+@pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])
+def test_reference_planners(planner, tmp_path):
+    m = run.run_experiment(RunConfig(preset="smoke", planner=planner, out=str(tmp_path / planner)), progress=False)
+    assert m["l2_avg"] > 0 and (tmp_path / planner / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("values, field", [
+    ({"s_uncer": "true"}, "s_uncer"),
+    ({"seed": 1.5}, "seed"),
+    ({"epochs": 0}, "epochs"),
+    ({"preset": "huge"}, "preset"),
+    ({"gate_target": "space"}, "gate_target"),
+    ({"device": "cuda"}, "device"),
+    ({"lr": 5.0}, "lr"),
+    ({"uncertainty_source": "oracle"}, "uncertainty_source"),
+    ({"planner": "ego_mlp", "d_uncer": True}, "planner"),
+    ({"world": {"noise_base": -1}}, "world"),
+    ({"colour": "red"}, "colour"),
+])
+def test_bad_config_names_the_field(values, field, tmp_path):
+    import torch
+    if field == "device" and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    with pytest.raises(ConfigError, match=field):
+        RunConfig.from_dict({**values, "out": str(tmp_path / "never")})
+    assert not (tmp_path / "never").exists()
+
+
+def test_cli_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys):
+    out = tmp_path / "never"
+    for argv in (["--preset", "huge"], ["--seed", "one"], ["--epochs", "0"], ["--gate-target", "x"]):
+        with pytest.raises(SystemExit) as exit_:
+            run.main(argv + ["--out", str(out)])
+        assert exit_.value.code == 2
+    assert "epochs" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_runs(tmp_path, capsys):
+    assert run.main(["--preset", "smoke", "--planner", "constant_velocity", "--out", str(tmp_path / "cv"),
+                     "--quiet"]) == 0
+    assert "l2_avg" in capsys.readouterr().out
+
+
+def test_non_finite_loss_stops_and_writes_no_metrics(tmp_path, monkeypatch):
+    monkeypatch.setitem(losses.WEIGHTS, "plan_cls", float("nan"))
+    out = tmp_path / "nan"
+    with pytest.raises(NonFiniteLoss, match=r"step 1: loss term 'plan_cls'"):
+        run.run_experiment(RunConfig(preset="smoke", out=str(out)), progress=False)
+    assert (out / "config.json").exists() and not (out / "metrics.json").exists()

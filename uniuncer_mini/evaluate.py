@@ -1,0 +1,89 @@
+"""Evaluation of a trained planner on held-out scenes: open-loop planning, perception quality,
+uncertainty scores against the true vertices and the world's true noise scale, efficiency."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from . import laplace
+from .baselines import constant_velocity
+from .matching import gather_matched
+from .metrics import detection_quality, per_scene_planning, planning_metrics
+from .model import AGENT_CLASSES, MAP_CLASSES, MiniSparseDrive
+from .train import predict_plans, to_batch
+
+
+@torch.no_grad()
+def perception_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64) -> dict:
+    """Per branch: detections per scene (for precision / recall) and the matched (mu, b, true
+    vertex, true scale) of every vertex (for the uncertainty scores)."""
+    model.eval()
+    out = {br: {"pred": [], "keep": [], "gt": [], "mu": [], "b": [], "y": [], "scale": []} for br in ("map", "agent")}
+    k = model.agent_vertex_count
+    for start in range(0, len(data["raster"]), batch_size):
+        batch = to_batch(data, slice(start, start + batch_size))
+        o = model(batch)
+        for br, n_cls, verts, gt_verts in (("map", MAP_CLASSES, "map_mu", "map_points"),
+                                           ("agent", AGENT_CLASSES, "agent_vertices", "agent_vertices")):
+            keep = o[f"{br}_logits"].argmax(-1) < n_cls
+            gt_class = batch[f"{br}_class"]
+            for i in range(len(keep)):
+                out[br]["pred"].append(o[verts][i].numpy())
+                out[br]["keep"].append(keep[i].numpy())
+                out[br]["gt"].append(batch[gt_verts][i][gt_class[i] >= 0].numpy())
+            if o[f"{br}_b"] is None:
+                continue
+            b_i, q_i, g_i, target, rev = gather_matched(o[f"{br}_matches"], batch[gt_verts])
+            scale = batch[f"{br}_scale"][b_i, g_i]
+            scale = torch.where(rev[:, None, None], scale.flip(-2), scale)
+            mu = o[verts][b_i, q_i]
+            if br == "agent":
+                mu, target, scale = mu[:, -k:], target[:, -k:], scale[:, -k:]
+            for name, value in (("mu", mu), ("b", o[f"{br}_b"][b_i, q_i]), ("y", target), ("scale", scale)):
+                out[br][name].append(value.numpy())
+    return out
+
+
+def perception_metrics(outputs: dict) -> dict:
+    metrics = {}
+    for br, symmetric in (("map", True), ("agent", False)):
+        o = outputs[br]
+        q = detection_quality(o["pred"], o["keep"], o["gt"], symmetric)
+        metrics.update({f"{br}_{name}": value for name, value in q.items()})
+        if o["mu"]:
+            arrays = {name: np.concatenate(o[name]) for name in ("mu", "b", "y", "scale")}
+            s = laplace.scores(arrays["mu"], arrays["b"], arrays["y"], arrays["scale"])
+            metrics.update({f"{br}_{name}": value for name, value in s.items()})
+    return metrics
+
+
+@torch.no_grad()
+def efficiency(model, data: dict, repeats: int = 30) -> dict:
+    """Parameters (millions) and frames per second at batch 1 (median latency over `repeats`)."""
+    model.eval()
+    params = sum(p.numel() for p in model.parameters())
+    if isinstance(model, MiniSparseDrive) and model.cfg.uncertainty_source == "predicted":
+        batch = {k: v for k, v in to_batch(data, slice(0, 1)).items() if k in ("raster", "ego_status")}
+    else:
+        batch = to_batch(data, slice(0, 1))  # oracle uncertainty needs the ground truth to match
+    model(batch)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model(batch)
+        times.append(time.perf_counter() - t0)
+    return {"params_m": params / 1e6, "fps": 1.0 / float(np.median(times))}
+
+
+def evaluate(model, data: dict) -> tuple[dict, dict]:
+    """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity."""
+    plans = constant_velocity(data["ego_status"]) if model is None else predict_plans(model, data)
+    per_scene = per_scene_planning(plans, data)
+    metrics = planning_metrics(per_scene)
+    if isinstance(model, MiniSparseDrive):
+        metrics.update(perception_metrics(perception_outputs(model, data)))
+    metrics.update(efficiency(model, data) if model is not None else {"params_m": 0.0})
+    per_scene["plan"] = plans.astype(np.float32)
+    return metrics, per_scene

@@ -1,0 +1,87 @@
+"""Training losses of mini SparseDrive, with the paper's weights.
+
+Each Laplace NLL term replaces an L1 term on the same vertices (L1 is the Laplace NLL with a fixed
+scale), so a baseline row and a row with a module differ only by that module:
+  static:  baseline 1.0 x L1(vertices);               s_uncer: 0 x L1 + 1.0 x NLL(vertices)
+  dynamic: baseline 0.25 x L1(box) + 0.6 x L1(vertices); d_uncer: 0.25 x L1(box) + 0.6 x NLL(vertices)
+Classification is cross-entropy with a down-weighted "no object" class (DETR); planning is
+winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode classification.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .laplace import nll
+from .matching import gather_matched
+from .model import AGENT_CLASSES, MAP_CLASSES
+
+NO_OBJECT_WEIGHT = 0.1
+OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
+WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
+           "plan_reg": 1.0, "plan_cls": 0.5}
+
+
+class NonFiniteLoss(RuntimeError):
+    """A loss term became NaN or inf; the message names the step and the term."""
+
+
+def _classification(logits, matches, gt_class, n_classes):
+    target = torch.full(logits.shape[:2], n_classes, dtype=torch.long)
+    for i, (q, g, _) in enumerate(matches):
+        target[i, q] = gt_class[i, g].long()
+    weight = torch.ones(n_classes + 1)
+    weight[-1] = NO_OBJECT_WEIGHT
+    return F.cross_entropy(logits.flatten(0, 1), target.flatten(), weight=weight)
+
+
+def _vertex_term(mu, b, target):
+    """Mean NLL (b given) or L1 (b None) over matched vertices and axes; 0 when nothing matched."""
+    if len(mu) == 0:
+        return mu.sum() * 0.0
+    return nll(mu, b, target).mean() if b is not None else (mu - target).abs().mean()
+
+
+def _box_params(box):
+    return torch.cat([box[..., :4], torch.sin(box[..., 4:5]), torch.cos(box[..., 4:5])], -1)
+
+
+def planning_target_mode(anchors: torch.Tensor, command: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+    """Index of the anchor of the expert's command closest (mean L2) to the expert trajectory."""
+    a = anchors[command.long()]                                   # (B, K, 6, 2)
+    return (a - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)
+
+
+def losses(model, out: dict, batch: dict) -> dict:
+    """Weighted loss terms (name -> scalar tensor); their sum is the training loss."""
+    terms = {}
+    terms["map_cls"] = _classification(out["map_logits"], out["map_matches"], batch["map_class"], MAP_CLASSES)
+    b_i, q_i, _, target, _ = gather_matched(out["map_matches"], batch["map_points"])
+    map_b = out["map_b"][b_i, q_i] if out["map_b"] is not None else None
+    terms["map_reg"] = _vertex_term(out["map_mu"][b_i, q_i], map_b, target)
+
+    target = model.agent_proposals.heatmap_target(batch["agent_box"], batch["agent_class"])
+    terms["objectness"] = F.binary_cross_entropy_with_logits(out["objectness"], target,
+                                                             pos_weight=torch.tensor(OBJECTNESS_POS_WEIGHT))
+    terms["agent_cls"] = _classification(out["agent_logits"], out["agent_matches"], batch["agent_class"], AGENT_CLASSES)
+    b_i, q_i, g_i, target, _ = gather_matched(out["agent_matches"], batch["agent_vertices"])
+    box_pred, box_gt = out["agent_box"][b_i, q_i], batch["agent_box"][b_i, g_i]
+    terms["agent_box"] = ((_box_params(box_pred) - _box_params(box_gt)).abs().mean() if len(b_i)
+                          else box_pred.sum() * 0.0)
+    k = model.agent_vertex_count
+    agent_b = out["agent_b"][b_i, q_i] if out["agent_b"] is not None else None
+    terms["agent_reg"] = _vertex_term(out["agent_vertices"][b_i, q_i][:, -k:], agent_b, target[:, -k:])
+
+    command = batch["command"].long()
+    best = planning_target_mode(model.anchors, command, batch["ego_future"])
+    i = torch.arange(len(command))
+    chosen = out["trajectories"][i, command, best]
+    terms["plan_reg"] = (chosen - batch["ego_future"][..., :2]).abs().mean()
+    terms["plan_cls"] = F.cross_entropy(out["mode_logits"][i, command], best)
+    return {name: WEIGHTS[name] * value for name, value in terms.items()}
+
+
+def check_finite(terms: dict, step: int) -> None:
+    for name, value in terms.items():
+        if not torch.isfinite(value):
+            raise NonFiniteLoss(f"training stopped at step {step}: loss term {name!r} is {value.item()}")

@@ -1,0 +1,144 @@
+"""One experiment: RunConfig -> world datasets -> train -> evaluate -> metrics.json.
+
+    python -m uniuncer_mini.run --preset quick --seed 0 --s-uncer --d-uncer --uncer-gate --out results/runs/full
+
+The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, per_scene.npz
+(per test scene and step: L2, collisions, the plan) and, last and only for a run that finished,
+metrics.json. The notebook 03_train_and_evaluate calls the same run_experiment.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .baselines import EgoMLP
+from .config import ConfigError
+from .evaluate import evaluate
+from .files import atomic_write, write_json
+from .losses import NonFiniteLoss
+from .model import MiniSparseDrive
+from .runconfig import CHOICES, RunConfig
+from .train import planning_anchors, train
+from .world import dataset
+
+STALE = ("metrics.json", "per_scene.npz", "log.csv", "last.pt", "best.pt")
+
+
+def run_id(cfg: RunConfig) -> str:
+    flags = [name for name in ("s_uncer", "d_uncer", "uncer_gate") if getattr(cfg, name)]
+    return f"{'+'.join(flags) or cfg.planner}__seed{cfg.seed}"
+
+
+def datasets(cfg: RunConfig, progress: bool = True) -> dict:
+    """Train, validation and test scenes of the run's preset: independent random streams of the
+    world (data_seed, +1, +2), shared by every row and seed that uses the same world and preset."""
+    world = cfg.world_config()
+    return {part: dataset(world, cfg.resolved(f"{part}_scenes"), cfg.data_seed + offset, "stage1", progress=progress)
+            for offset, part in enumerate(("train", "val", "test"))}
+
+
+def build_model(cfg: RunConfig, train_data: dict):
+    if cfg.planner == "ego_mlp":
+        return EgoMLP()
+    anchors = planning_anchors(train_data["ego_future"], train_data["command"], cfg.model_config().modes, cfg.seed)
+    return MiniSparseDrive(cfg.model_config(), anchors)
+
+
+def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
+    """Run one experiment and return its metrics; with cfg.out, also write the run folder."""
+    if not isinstance(cfg, RunConfig):
+        raise ConfigError(f"run_experiment needs a RunConfig, got {type(cfg).__name__}")
+    run_dir = Path(cfg.out) if cfg.out else None
+    if run_dir is not None:
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ConfigError(f"RunConfig.out: {run_dir} exists and is not a folder")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        for name in STALE:  # a rerun replaces the previous results; a failed one leaves none
+            (run_dir / name).unlink(missing_ok=True)
+        write_json(run_dir / "config.json", cfg.to_dict())
+    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    torch.manual_seed(cfg.seed)
+    t_start = time.perf_counter()
+    data = datasets(cfg, progress)
+    t_data = time.perf_counter()
+    model, summary = None, {}
+    if cfg.planner != "constant_velocity":
+        torch.manual_seed(cfg.seed)
+        model = build_model(cfg, data["train"]).to(cfg.device)
+        summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress)
+    t_train = time.perf_counter()
+    metrics, per_scene = evaluate(model, data["test"])
+    t_end = time.perf_counter()
+    metrics.update({
+        "run_id": run_id(cfg), "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
+        "train_steps": summary.get("steps", 0), "best_val_l2_avg": summary.get("best_val_l2_avg"),
+        "data_s": t_data - t_start, "train_s": t_train - t_data, "eval_s": t_end - t_train, "total_s": t_end - t_start,
+        "threads": torch.get_num_threads(),
+    })
+    if run_dir is not None:
+        atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **per_scene), suffix=".tmp.npz")
+        write_json(run_dir / "metrics.json", metrics)
+    return metrics
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m uniuncer_mini.run", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", choices=CHOICES["preset"], help="data size and schedule (default quick)")
+    p.add_argument("--seed", type=int, help="model initialisation and batch order (default 0)")
+    p.add_argument("--out", type=Path, help="run folder (config.json, metrics.json, log.csv, checkpoints)")
+    p.add_argument("--config", type=Path, help="JSON file of RunConfig fields; flags given here override it")
+    for flag, help_ in (("--s-uncer", "static Laplace head + fusion"), ("--d-uncer", "dynamic Laplace head + fusion"),
+                        ("--uncer-gate", "uncertainty-aware gate")):
+        p.add_argument(flag, action="store_true", default=None, help=help_)
+    for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "uncertainty_source",
+                 "planner", "device"):
+        p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
+    p.add_argument("--gate-bias", type=float)
+    for name in ("data_seed", "threads", "train_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
+        p.add_argument("--" + name.replace("_", "-"), type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    values = {}
+    if args.config:
+        try:
+            values = json.loads(args.config.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            parser.error(f"--config {args.config}: {err}")
+        if not isinstance(values, dict):
+            parser.error(f"--config {args.config}: expected a JSON object of RunConfig fields")
+    cli = {k: v for k, v in vars(args).items() if v is not None and k not in ("config", "quiet")}
+    if "out" in cli:
+        cli["out"] = str(cli["out"])
+    values.update(cli)
+    try:
+        cfg = RunConfig.from_dict(values)
+    except (ConfigError, TypeError) as err:
+        parser.error(str(err))
+    try:
+        metrics = run_experiment(cfg, progress=not args.quiet)
+    except NonFiniteLoss as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in metrics.items() if k.startswith(("l2_", "col_")) and "step" not in k},
+                     indent=None))
+    if cfg.out:
+        print(f"wrote {cfg.out}/metrics.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""RunConfig: one experiment (flags, options, seed, preset, device, output folder), validated.
+
+Validation happens before any data is generated or any file is written, and refuses unknown
+keys, wrong types (the string "true" is not a boolean), impossible values and device="cuda"
+without a GPU, with one message naming the field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+
+from .config import ConfigError, WorldConfig
+from .fusion import FUSION_INPUTS
+from .gate import GATE_TARGETS
+from .laplace import SCALE_ACTIVATIONS
+from .model import ModelConfig
+
+PLANNERS = ("sparsedrive", "constant_velocity", "ego_mlp")
+DYNAMIC_VERTICES = ("corners_centre", "centre")
+UNCERTAINTY_SOURCES = ("predicted", "oracle")
+DEVICES = ("cpu", "cuda")
+
+# Data and schedule of each preset. The test scenes are the same for every row and seed of a
+# preset (data_seed), so rows can be compared paired, scene by scene.
+PRESETS = {
+    "smoke": dict(train_scenes=48, val_scenes=16, test_scenes=24, epochs=2, batch_size=16, lr=2e-3),
+    "quick": dict(train_scenes=1200, val_scenes=200, test_scenes=500, epochs=8, batch_size=32, lr=2e-3),
+    "paper": dict(train_scenes=5000, val_scenes=300, test_scenes=1000, epochs=12, batch_size=32, lr=2e-3),
+}
+CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
+           "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
+           "preset": tuple(PRESETS), "device": DEVICES}
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    # --- the paper's three modules (all off: the baseline) ---------------------------------------
+    s_uncer: bool = False            # static (map) Laplace head + uncertainty fusion of map queries
+    d_uncer: bool = False            # dynamic (agent) Laplace head + uncertainty fusion of agent queries
+    uncer_gate: bool = False         # uncertainty-aware gate on history
+    gate_target: str = "temporal"    # "temporal": one weight per step of the temporal features; "ego": L x T on ego status
+    # --- where the official code differs from the paper (the paper's choice is the default) -----
+    scale_activation: str = "softplus"        # "softplus" + 1e-6 (paper) or "clamp" (code: clamp(softplus, 1e-3, 5 / 10))
+    dynamic_vertices: str = "corners_centre"  # "corners_centre": 4 corners + centre (paper); "centre" only (code)
+    fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
+    gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
+    uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements
+    planner: str = "sparsedrive"     # "sparsedrive" (the model), or the reference planners "constant_velocity", "ego_mlp"
+    # --- the experiment --------------------------------------------------------------------------
+    preset: str = "quick"            # data size and schedule: "smoke" (tests), "quick" (minutes), "paper" (reference)
+    seed: int = 0                    # model initialisation and batch order
+    data_seed: int = 0               # world scenes: train (stream data_seed), val (+1), test (+2)
+    device: str = "cpu"              # "cpu", or "cuda" where a GPU exists
+    threads: int = 0                 # torch CPU threads; 0: one per core (a sweep worker uses 1)
+    out: str = ""                    # run folder for config.json, metrics.json, log.csv, checkpoints ("" = none)
+    world: dict = field(default_factory=dict)  # WorldConfig fields to override
+    # --- overrides of the preset (None: the preset's value) --------------------------------------
+    train_scenes: int | None = None  # training scenes
+    val_scenes: int | None = None    # validation scenes (selects the best checkpoint)
+    test_scenes: int | None = None   # held-out test scenes
+    epochs: int | None = None        # passes over the training scenes
+    batch_size: int | None = None    # samples per step
+    lr: float | None = None          # peak AdamW learning rate (one-cycle schedule)
+
+    def __post_init__(self):
+        validate(self)
+
+    def resolved(self, name: str):
+        """The value of a preset field: the override, else the preset's."""
+        value = getattr(self, name)
+        return PRESETS[self.preset][name] if value is None else value
+
+    @property
+    def schedule(self) -> dict:
+        return {name: self.resolved(name) for name in PRESETS[self.preset]}
+
+    def model_config(self) -> ModelConfig:
+        names = {f.name for f in dataclasses.fields(ModelConfig)}
+        return ModelConfig(**{k: v for k, v in self.to_dict().items() if k in names})
+
+    def world_config(self) -> WorldConfig:
+        return WorldConfig.from_dict(self.world)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "RunConfig":
+        if not isinstance(values, dict):
+            raise ConfigError(f"RunConfig: expected a dict of fields, got {type(values).__name__}")
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ConfigError(f"RunConfig: unknown field {unknown[0]!r} (known: {', '.join(known)})")
+        return cls(**values)
+
+
+def _type_ok(value, hint) -> bool:
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if hint is dict:
+        return isinstance(value, dict)
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        return any(value is None if a is type(None) else _type_ok(value, a) for a in args)
+    raise TypeError(f"no type check for {hint}")
+
+
+def _fail(name: str, message: str):
+    raise ConfigError(f"RunConfig.{name}: {message}")
+
+
+def validate(cfg: RunConfig) -> None:
+    hints = typing.get_type_hints(RunConfig)
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if not _type_ok(value, hints[f.name]):
+            _fail(f.name, f"expected {getattr(hints[f.name], '__name__', hints[f.name])}, got {value!r} "
+                          f"({type(value).__name__})")
+    for name, allowed in CHOICES.items():
+        if getattr(cfg, name) not in allowed:
+            _fail(name, f"must be one of {allowed}, got {getattr(cfg, name)!r}")
+    for name in ("seed", "data_seed", "threads"):
+        if getattr(cfg, name) < 0:
+            _fail(name, f"must be >= 0, got {getattr(cfg, name)}")
+    for name in ("train_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
+        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:
+            _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
+    if cfg.lr is not None and not 0 < cfg.lr < 1:
+        _fail("lr", f"must be in (0, 1), got {cfg.lr}")
+    if not -10 <= cfg.gate_bias <= 10:
+        _fail("gate_bias", f"must be in [-10, 10] (a sigmoid bias), got {cfg.gate_bias}")
+    if cfg.uncertainty_source == "oracle" and not (cfg.s_uncer or cfg.d_uncer):
+        _fail("uncertainty_source", "'oracle' feeds the fusion module, which needs s_uncer or d_uncer")
+    if cfg.planner != "sparsedrive" and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
+        _fail("planner", f"the reference planner {cfg.planner!r} has no uncertainty modules; unset the flags")
+    if cfg.device == "cuda":
+        import torch
+        if not torch.cuda.is_available():
+            _fail("device", "'cuda' requested but torch sees no GPU on this machine; use 'cpu'")
+    try:
+        cfg.world_config()
+    except ConfigError as err:
+        _fail("world", str(err))
