@@ -6,24 +6,52 @@ import papermill
 import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-SMOKE = {"01_synthetic_world": {"N_STATS": 40, "SEED": 1, "SCENE": 0}}
+# "{tmp}" is replaced by the test's temporary folder
+SMOKE = {
+    "01_synthetic_world": {"N_STATS": 40, "SEED": 1, "SCENE": 0},
+    "02_model_walkthrough": {"PRESET": "smoke", "OUT": "{tmp}/model", "BATCH": 2, "SCENE": 1},
+    "03_train_and_evaluate": {"S_UNCER": True, "D_UNCER": True, "UNCER_GATE": True, "PRESET": "smoke",
+                              "OUT": "{tmp}/run", "PROGRESS": False, "SHOW_SCENES": 2},
+}
+
+
+def _execute(name, parameters, out):
+    nb = jupytext.read(NOTEBOOKS / f"{name}.py")
+    return papermill.execute_notebook(nb, str(out), parameters=parameters, kernel_name="python3", language="python",
+                                      cwd=str(NOTEBOOKS), progress_bar=False)
 
 
 @pytest.mark.parametrize("name", sorted(SMOKE))
 def test_notebook_runs(name, tmp_path):
-    nb = jupytext.read(NOTEBOOKS / f"{name}.py")
-    out = tmp_path / f"{name}.ipynb"
-    papermill.execute_notebook(nb, str(out), parameters=SMOKE[name], kernel_name="python3", language="python",
-                               cwd=str(NOTEBOOKS), progress_bar=False)
-    executed = jupytext.read(out)
+    parameters = {k: v.replace("{tmp}", str(tmp_path)) if isinstance(v, str) else v for k, v in SMOKE[name].items()}
+    _execute(name, parameters, tmp_path / f"{name}.ipynb")
+    executed = jupytext.read(tmp_path / f"{name}.ipynb")
     assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
 
 
-def test_notebook_rejects_bad_parameter(tmp_path):
-    nb = jupytext.read(NOTEBOOKS / "01_synthetic_world.py")
-    with pytest.raises(papermill.PapermillExecutionError, match="N_STATS"):
-        papermill.execute_notebook(nb, str(tmp_path / "bad.ipynb"), parameters={"N_STATS": "many"},
-                                   kernel_name="python3", language="python", progress_bar=False)
+@pytest.mark.parametrize("name, parameters, message", [
+    ("01_synthetic_world", {"N_STATS": "many"}, "N_STATS"),
+    ("03_train_and_evaluate", {"S_UNCER": "true"}, "s_uncer"),
+    ("03_train_and_evaluate", {"SEEDS": 3}, "unknown parameter 'SEEDS'"),
+    ("03_train_and_evaluate", {"OPTIONS": {"epochs": 0}}, "epochs"),
+])
+def test_notebook_rejects_bad_parameter(name, parameters, message, tmp_path):
+    with pytest.raises(papermill.PapermillExecutionError, match=message):
+        _execute(name, {**parameters, "OUT": str(tmp_path / "never")} if name.startswith("03") else parameters,
+                 tmp_path / "bad.ipynb")
+    assert not (tmp_path / "never").exists()
+
+
+def test_notebook_03_gives_the_cli_numbers(tmp_path):
+    import json
+
+    from uniuncer_mini import run
+    _execute("03_train_and_evaluate", {"PRESET": "smoke", "OUT": str(tmp_path / "nb"), "PROGRESS": False,
+                                       "SHOW_SCENES": 0, "SEED": 3}, tmp_path / "nb.ipynb")
+    assert run.main(["--preset", "smoke", "--seed", "3", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    nb, cli = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("nb", "cli"))
+    assert {k: v for k, v in nb.items() if k.startswith(("l2", "col"))} == \
+           {k: v for k, v in cli.items() if k.startswith(("l2", "col"))}
 
 
 def test_every_notebook_has_a_smoke_run():

@@ -83,3 +83,26 @@ def overview(samples: list[dict], cfg: WorldConfig, path, cols: int = 4):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return fig
+
+
+def draw_plan(ax, plan: np.ndarray, modes: np.ndarray | None = None, scores: np.ndarray | None = None,
+              colour: str = "tab:cyan", label: str = "plan"):
+    """A planned trajectory (6, 2) from the ego, and optionally the other modes (K, 6, 2), faded by
+    their softmax score."""
+    if modes is not None:
+        weights = np.exp(scores - scores.max()) if scores is not None else np.ones(len(modes))
+        weights = weights / weights.sum()
+        for traj, w in zip(modes, weights):
+            ax.plot(*_xy(np.concatenate([[[0, 0]], traj])), color=colour, lw=1, alpha=0.15 + 0.85 * w, zorder=6)
+    ax.plot(*_xy(np.concatenate([[[0, 0]], plan])), color=colour, lw=2, marker="o", ms=3, zorder=7, label=label)
+
+
+def draw_uncertainty(ax, vertices: np.ndarray, scale: np.ndarray, colour: str = "tab:red", n_sigma: float = 1.0):
+    """Predicted vertices (..., 2) with an axis-aligned ellipse of half-axes n_sigma * b per axis."""
+    from matplotlib.patches import Ellipse
+
+    for (x, y), (bx, by) in zip(vertices.reshape(-1, 2), scale.reshape(-1, 2)):
+        # plot axes: horizontal -y, vertical x
+        ax.add_patch(Ellipse((-y, x), 2 * n_sigma * by, 2 * n_sigma * bx, facecolor=colour, alpha=0.25,
+                             edgecolor="none", zorder=6))
+    ax.scatter(*_xy(vertices.reshape(-1, 2)), s=3, color=colour, zorder=7)

@@ -51,6 +51,21 @@ def build_model(cfg: RunConfig, train_data: dict):
     return MiniSparseDrive(cfg.model_config(), anchors)
 
 
+def load_model(run_dir, checkpoint: str = "best.pt"):
+    """(RunConfig, trained model in eval mode) of a finished run folder."""
+    run_dir = Path(run_dir)
+    cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+    if cfg.planner == "constant_velocity":
+        raise ConfigError(f"{run_dir}: a constant-velocity run has no model")
+    state = torch.load(run_dir / checkpoint, map_location="cpu")["model"]
+    if cfg.planner == "ego_mlp":
+        model = EgoMLP()
+    else:
+        model = MiniSparseDrive(cfg.model_config(), torch.zeros_like(state["anchors"]))
+    model.load_state_dict(state)
+    return cfg, model.eval()
+
+
 def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     """Run one experiment and return its metrics; with cfg.out, also write the run folder."""
     if not isinstance(cfg, RunConfig):
