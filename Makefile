@@ -22,6 +22,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/world_speed.py
+	$(BIN)/python benchmarks/model_speed.py --budgets
 
 clean-cache:
 	rm -rf .cache

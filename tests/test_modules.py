@@ -22,7 +22,7 @@ def scenes():
 
 def _model(scenes, **flags):
     torch.manual_seed(0)
-    anchors = planning_anchors(scenes["ego_future"], scenes["command"], 6, 0)
+    anchors = planning_anchors(scenes, 6, 0)
     return MiniSparseDrive(ModelConfig(**flags), anchors).eval()
 
 

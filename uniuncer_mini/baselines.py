@@ -10,9 +10,12 @@ from .observe import COMMANDS, N_FUT
 HORIZONS = (2, 4, 6)  # future steps at 1 s, 2 s, 3 s (2 Hz)
 
 
-def constant_velocity(ego_status: np.ndarray) -> np.ndarray:
-    """(N, 6, 2) waypoints extrapolating the current velocity (vx, vy of the last history step)."""
+def constant_velocity(ego_status):
+    """(N, 6, 2) waypoints extrapolating the current velocity (vx, vy of the last history step);
+    numpy or torch in, the same out."""
     t = 0.5 * np.arange(1, N_FUT + 1)
+    if isinstance(ego_status, torch.Tensor):
+        t = torch.as_tensor(t, dtype=ego_status.dtype)
     return ego_status[:, -1, None, 4:6] * t[None, :, None]
 
 

@@ -46,9 +46,10 @@ def _box_params(box):
     return torch.cat([box[..., :4], torch.sin(box[..., 4:5]), torch.cos(box[..., 4:5])], -1)
 
 
-def planning_target_mode(anchors: torch.Tensor, command: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
-    """Index of the anchor of the expert's command closest (mean L2) to the expert trajectory."""
-    a = anchors[command.long()]                                   # (B, K, 6, 2)
+def planning_target_mode(out: dict, anchors: torch.Tensor, command: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+    """Index of the mode of the expert's command whose anchor (on the kinematic prior) is closest
+    (mean L2) to the expert trajectory."""
+    a = out["prior"][:, None] + anchors[command.long()]          # (B, K, 6, 2)
     return (a - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)
 
 
@@ -73,7 +74,7 @@ def losses(model, out: dict, batch: dict) -> dict:
     terms["agent_reg"] = _vertex_term(out["agent_vertices"][b_i, q_i][:, -k:], agent_b, target[:, -k:])
 
     command = batch["command"].long()
-    best = planning_target_mode(model.anchors, command, batch["ego_future"])
+    best = planning_target_mode(out, model.anchors, command, batch["ego_future"])
     i = torch.arange(len(command))
     chosen = out["trajectories"][i, command, best]
     terms["plan_reg"] = (chosen - batch["ego_future"][..., :2]).abs().mean()

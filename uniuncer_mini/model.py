@@ -6,7 +6,7 @@
     raster (t-3..t, dynamic channels) -> temporal encoder -> temporal features (16 tokens x 4 steps)
     uncertainty-aware queries -> gate [uncer_gate] -> gated temporal features (or ego-status history)
     ego query (ego-status history) attends to agent + map queries and temporal features
-        -> 3 commands x K modes x 6 waypoints + mode scores
+        -> 3 commands x K modes x 6 waypoints + mode scores, on a constant-velocity prior
 
 The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`, the gate
 `gate.UncertaintyGate`; with all three flags off this is the deterministic baseline, otherwise
@@ -21,6 +21,7 @@ from torch import nn
 
 from .fusion import UncertaintyFusion
 from .gate import UncertaintyGate
+from .baselines import constant_velocity
 from .laplace import LaplaceHead
 from .matching import match
 from .observe import N_FUT, N_HIST
@@ -133,7 +134,9 @@ class AgentProposals(nn.Module):
 
 class MiniSparseDrive(nn.Module):
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
-        """anchors: (3 commands, K, 6, 2) planning anchors (k-means of training trajectories)."""
+        """anchors: (3 commands, K, 6, 2) planning anchors: k-means of how training experts depart
+        from constant velocity (train.planning_anchors). A mode's trajectory is the constant-velocity
+        extrapolation of the ego status the planner sees, plus its anchor, plus a predicted offset."""
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
@@ -159,7 +162,7 @@ class MiniSparseDrive(nn.Module):
         self.map_position = nn.Linear(N_MAP_POINTS * 2, d)
         self.agent_position = nn.Linear(N_BOX_VERTICES * 2, d)
         self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
-        self.ego_status = nn.Linear(N_HIST * STATUS_FEATURES, d)
+        self.ego_status = nn.Sequential(nn.Linear(N_HIST * STATUS_FEATURES, d), nn.ReLU(), nn.Linear(d, d))
         self.planner = _decoder(cfg, cfg.planner_layers)
         self.register_buffer("anchors", anchors.float().clone())
         self.anchor_embedding = nn.Sequential(nn.Linear(N_FUT * 2, d), nn.ReLU(), nn.Linear(d, d))
@@ -229,13 +232,16 @@ class MiniSparseDrive(nn.Module):
         map_tokens = map_q + self.map_position(out["map_mu"].detach().flatten(-2) / 10.0)
         agent_tokens = agent_q + self.agent_position(out["agent_vertices"].detach().flatten(-2) / 10.0)
         memory = torch.cat([agent_tokens, map_tokens, temporal], 1)
-        ego = self.ego_query.expand(B, -1, -1) + self.ego_status((ego_status / STATUS_UNIT).flatten(1))[:, None]
-        ego = self.planner(ego, memory)[:, 0]                            # (B, d)
+        status = self.ego_status((ego_status / STATUS_UNIT).flatten(1))
+        ego = self.planner(self.ego_query.expand(B, -1, -1) + status[:, None], memory)[:, 0]  # (B, d)
         anchors = self.anchors                                           # (3, K, 6, 2)
-        modes = ego[:, None, None] + self.anchor_embedding(anchors.flatten(-2) / 10.0)[None]
+        # the status embedding also goes straight to the modes: kinematics should not have to
+        # survive three normalised attention layers
+        modes = (ego + status)[:, None, None] + self.anchor_embedding(anchors.flatten(-2) / 10.0)[None]
         head = self.mode_head(modes)                                     # (B, 3, K, 13)
-        trajectories = anchors[None] + head[..., :-1].unflatten(-1, (N_FUT, 2))
-        return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate}
+        prior = constant_velocity(ego_status)                            # (B, 6, 2), from the (gated) status
+        trajectories = prior[:, None, None] + anchors[None] + head[..., :-1].unflatten(-1, (N_FUT, 2))
+        return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
 
     def forward(self, batch: dict) -> dict:
         """batch: raster (B, 12, H, W) in [0, 1], ego_status (B, 4, 8); with ground truth

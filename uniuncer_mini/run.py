@@ -47,7 +47,7 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
 def build_model(cfg: RunConfig, train_data: dict):
     if cfg.planner == "ego_mlp":
         return EgoMLP()
-    anchors = planning_anchors(train_data["ego_future"], train_data["command"], cfg.model_config().modes, cfg.seed)
+    anchors = planning_anchors(train_data, cfg.model_config().modes, cfg.seed)
     return MiniSparseDrive(cfg.model_config(), anchors)
 
 

@@ -12,7 +12,7 @@ import torch
 from scipy.cluster.vq import kmeans2
 from tqdm.auto import tqdm
 
-from .baselines import EgoMLP
+from .baselines import EgoMLP, constant_velocity
 from .losses import check_finite, losses
 from .metrics import per_scene_planning, planning_metrics
 from .observe import COMMANDS
@@ -28,15 +28,16 @@ def to_batch(data: dict, index, device: str = "cpu") -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def planning_anchors(ego_future: np.ndarray, command: np.ndarray, k: int, seed: int) -> torch.Tensor:
-    """(3, k, 6, 2) anchors: k-means of the training trajectories of each command (all trajectories
-    for a command with fewer than k of them)."""
+def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
+    """(3, k, 6, 2) anchors: k-means, per command, of how the training experts depart from
+    constant-velocity extrapolation (all scenes for a command with fewer than k of them)."""
     rng = np.random.default_rng(seed)
+    residual = (data["ego_future"][..., :2] - constant_velocity(data["ego_status"])).reshape(-1, 12)
     out = []
     for c in range(len(COMMANDS)):
-        trajs = ego_future[command == c][..., :2].reshape(-1, 12).astype(np.float64)
+        trajs = residual[data["command"] == c].astype(np.float64)
         if len(trajs) < k:
-            trajs = ego_future[..., :2].reshape(-1, 12).astype(np.float64)
+            trajs = residual.astype(np.float64)
         centroids, _ = kmeans2(trajs, k, minit="++", seed=rng)
         out.append(centroids.reshape(k, -1, 2))
     return torch.tensor(np.stack(out), dtype=torch.float32)
