@@ -44,7 +44,7 @@ def matmul_peak(threads: int, n: int = 1024, repeats: int = 20) -> float:
 def latencies(models: dict, batch: dict, repeats: int) -> dict:
     """Median seconds of a batch-1 forward pass, the models measured in alternation."""
     times = {name: [] for name in models}
-    with torch.no_grad():
+    with torch.inference_mode():
         for m in models.values():
             m.eval()
             m(batch)

@@ -64,6 +64,8 @@ if not RUN_DIR:
     run_experiment(RunConfig(preset=PRESET, seed=SEED, s_uncer=True, d_uncer=True, uncer_gate=True, out=OUT))
     RUN_DIR = OUT
 cfg, model = load_model(RUN_DIR)
+if model.fusion is not None:
+    model.fusion.record_weights = True  # keep the attention weights for section 3
 if not (cfg.s_uncer and cfg.d_uncer and cfg.uncer_gate):
     print(f"note: {RUN_DIR} has s_uncer={cfg.s_uncer}, d_uncer={cfg.d_uncer}, uncer_gate={cfg.uncer_gate}; "
           "cells of the modules it lacks are skipped")

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.fusion import UncertaintyFusion
+from uniuncer_mini.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.gate import UncertaintyGate
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.matching import match, vertex_cost
@@ -72,6 +72,7 @@ def test_a_closed_ego_gate_removes_ego_status(scenes):
 @pytest.mark.parametrize("fusion_input", ["vertices", "scale"])
 def test_fusion_shapes_and_attention(fusion_input):
     fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, fusion_input=fusion_input)
+    fusion.record_weights = True
     q, mu, b = torch.randn(2, 7, 16), torch.randn(2, 7, 20, 2) * 10, torch.rand(2, 7, 20, 2) + 0.1
     out = fusion("map", q, mu, b)
     assert out.shape == q.shape
@@ -81,6 +82,23 @@ def test_fusion_shapes_and_attention(fusion_input):
     assert out_agent.shape == (2, 3, 16)
     # the fused queries depend on the scales
     assert not torch.allclose(out, fusion("map", q, mu, b * 3))
+
+
+@pytest.mark.parametrize("record_weights", [False, True])
+def test_cross_attention_matches_torch_multihead_attention(record_weights):
+    torch.manual_seed(0)
+    ours, reference = CrossAttention(16, 4), torch.nn.MultiheadAttention(16, 4, batch_first=True)
+    with torch.no_grad():
+        reference.in_proj_weight.copy_(torch.cat([ours.query.weight, ours.key_value.weight]))
+        reference.in_proj_bias.copy_(torch.cat([ours.query.bias, ours.key_value.bias]))
+        reference.out_proj.weight.copy_(ours.out.weight)
+        reference.out_proj.bias.copy_(ours.out.bias)
+    x, memory = torch.randn(3, 5, 16), torch.randn(3, 7, 16)
+    out, weights = ours(x, memory, record_weights)
+    expected, expected_weights = reference(x, memory, memory, need_weights=True)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    if record_weights:
+        torch.testing.assert_close(weights, expected_weights, rtol=1e-5, atol=1e-6)
 
 
 def test_box_vertices_match_geometry():

@@ -59,7 +59,7 @@ def perception_metrics(outputs: dict) -> dict:
     return metrics
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def efficiency(model, data: dict, repeats: int = 30) -> dict:
     """Parameters (millions) and frames per second at batch 1 (median latency over `repeats`)."""
     model.eval()

@@ -2,7 +2,8 @@
 
 E^u = Uncer_enc(V_hat): one MLP encoder, shared by the static and the dynamic branch as in the
 paper's notation, embeds every predicted vertex (mu and b per axis, or b only as in the official
-code) and max-pools over an element's vertices into a d-dim uncertainty feature. The queries of
+code), max-pools over an element's vertices (PointNet-style) and projects to a d-dim uncertainty
+feature. The queries of
 each branch then attend to their branch's features with their own multi-head cross-attention,
 Q^uncer = Attention(Q, E^u, E^u), and Q^uncer replaces Q downstream. As in the mmcv attention
 blocks SparseDrive uses, the attention output is added to its input (residual) and normalised.
@@ -10,6 +11,7 @@ blocks SparseDrive uses, the attention output is added to its input (residual) a
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 FUSION_INPUTS = ("vertices", "scale")
@@ -23,18 +25,50 @@ class UncertaintyFusion(nn.Module):
             raise ValueError(f"fusion_input must be one of {FUSION_INPUTS}, got {fusion_input!r}")
         self.fusion_input = fusion_input
         per_vertex = 4 if fusion_input == "vertices" else 2
-        self.encoder = nn.Sequential(nn.Linear(per_vertex, d), nn.ReLU(), nn.Linear(d, d))  # Uncer_enc
-        self.attention = nn.ModuleDict({name: nn.MultiheadAttention(d, heads, batch_first=True) for name in branches})
+        # Uncer_enc: per-vertex layer, max over the element's vertices, then a layer per element
+        # (pooling in the middle keeps the second layer's cost per element, not per vertex)
+        self.vertex_layer = nn.Linear(per_vertex, d)
+        self.element_layer = nn.Linear(d, d)
+        self.attention = nn.ModuleDict({name: CrossAttention(d, heads) for name in branches})
         self.norm = nn.ModuleDict({name: nn.LayerNorm(d) for name in branches})
-        self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N) attention weights, for the notebooks
+        self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
+        self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N), head-averaged
 
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
         parts = [torch.log(b)] if self.fusion_input == "scale" else [mu / POSITION_UNIT, torch.log(b)]
-        return self.encoder(torch.cat(parts, dim=-1)).amax(dim=-2)
+        return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1))).amax(dim=-2))
 
     def forward(self, branch: str, queries: torch.Tensor, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """queries (B, N, d) of one branch ("map" or "agent") -> uncertainty-aware queries (B, N, d)."""
         features = self.encode(mu, b)
-        fused, self.last_weights[branch] = self.attention[branch](queries, features, features, need_weights=True)
+        fused, weights = self.attention[branch](queries, features, self.record_weights)
+        if weights is not None:
+            self.last_weights[branch] = weights
         return self.norm[branch](queries + fused)
+
+
+class CrossAttention(nn.Module):
+    """Multi-head cross-attention (the parameters of nn.MultiheadAttention) in a few fused calls:
+    at batch 1 the fusion's cost is mostly per-call overhead, which nn.MultiheadAttention's many
+    checks multiply."""
+
+    def __init__(self, d: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.query = nn.Linear(d, d)
+        self.key_value = nn.Linear(d, 2 * d)
+        self.out = nn.Linear(d, d)
+
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, record_weights: bool = False):
+        """x (B, N, d) attends to memory (B, M, d) -> (B, N, d), and the (B, N, M) head-averaged
+        weights when record_weights."""
+        q = self.query(x).unflatten(-1, (self.heads, -1)).transpose(1, 2)              # (B, h, N, d/h)
+        k, v = self.key_value(memory).unflatten(-1, (2, self.heads, -1)).permute(2, 0, 3, 1, 4)
+        if record_weights:
+            weights = torch.softmax(q @ k.transpose(-1, -2) / q.shape[-1] ** 0.5, dim=-1)
+            attended = weights @ v
+            weights = weights.mean(1)
+        else:
+            attended, weights = F.scaled_dot_product_attention(q, k, v), None
+        return self.out(attended.transpose(1, 2).flatten(2)), weights
