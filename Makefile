@@ -15,7 +15,7 @@ $(STAMP): environment.txt pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/python -m uniuncer_mini.world --scenes 16 --seed 0 --out results/overview/world.npz --plot results/overview/scenes.png
+	$(BIN)/python -m ablations run nuscenes_ablation --preset quick --seeds 0 --out results/quick
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

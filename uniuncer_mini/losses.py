@@ -19,7 +19,7 @@ from .model import AGENT_CLASSES, MAP_CLASSES
 NO_OBJECT_WEIGHT = 0.1
 OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
 WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
-           "plan_reg": 1.0, "plan_cls": 0.5}
+           "plan_reg": 1.0, "plan_cls": 1.0}
 
 
 class NonFiniteLoss(RuntimeError):

@@ -26,8 +26,8 @@ DEVICES = ("cpu", "cuda")
 # preset (data_seed), so rows can be compared paired, scene by scene.
 PRESETS = {
     "smoke": dict(train_scenes=48, val_scenes=16, test_scenes=24, epochs=2, batch_size=16, lr=2e-3),
-    "quick": dict(train_scenes=1200, val_scenes=200, test_scenes=500, epochs=8, batch_size=32, lr=2e-3),
-    "paper": dict(train_scenes=4000, val_scenes=300, test_scenes=1000, epochs=10, batch_size=32, lr=2e-3),
+    "quick": dict(train_scenes=1000, val_scenes=200, test_scenes=500, epochs=8, batch_size=32, lr=2e-3),
+    "paper": dict(train_scenes=3000, val_scenes=300, test_scenes=1000, epochs=10, batch_size=32, lr=2e-3),
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,

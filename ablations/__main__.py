@@ -1,0 +1,102 @@
+"""The ablation workbench's command line.
+
+    python -m ablations run GRID --preset P --seeds 0 1 2 --workers N --out results/NAME
+    python -m ablations tables results/NAME
+    python -m ablations compare results/A results/B      (or: compare results/A paper)
+    python -m ablations grids                            (list the grids)
+
+Bad arguments (unknown grid, preset or flag, a malformed grid file) give one message and exit
+code 2 before anything is written; a sweep with failed runs exits 1 after the others finished.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from uniuncer_mini.config import ConfigError
+from uniuncer_mini.runconfig import PRESETS
+
+from .grid import available, load_grid
+from .runner import SweepLocked, plan_runs, run_sweep
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ablations", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a grid (resumable) and compile its tables")
+    r.add_argument("grid", help=f"a grid name ({', '.join(available())}) or a path to a .toml grid file")
+    r.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    r.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds, e.g. --seeds 0 1 2")
+    r.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: one per core)")
+    r.add_argument("--out", type=Path, help="sweep folder (default results/<grid>_<preset>)")
+    t = sub.add_parser("tables", help="compile the tables of a sweep folder")
+    t.add_argument("sweep", type=Path)
+    c = sub.add_parser("compare", help="compare two sweeps, or a sweep with the paper")
+    c.add_argument("a", type=Path)
+    c.add_argument("b", help="a second sweep folder, or 'paper'")
+    c.add_argument("--out", type=Path, help="where to write the comparison (default: A/tables/)")
+    sub.add_parser("grids", help="list the grids")
+    return p
+
+
+def _run(args, parser) -> int:
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
+        parser.error(f"--seeds must be distinct non-negative integers, got {args.seeds}")
+    try:
+        grid = load_grid(args.grid)
+        out = args.out or Path("results") / f"{grid.name}_{args.preset}"
+        runs = plan_runs(grid, args.preset, args.seeds, out)
+    except ConfigError as err:
+        parser.error(str(err))
+    try:
+        failures = run_sweep(grid, runs, out, min(args.workers, len(runs)),
+                             {"preset": args.preset, "seeds": args.seeds})
+    except SweepLocked as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from uniuncer_mini.tables import compile_tables
+    try:
+        written = compile_tables(out)
+        print(written["tab4"]["markdown"])
+        print(f"tables in {out / 'tables'}")
+    except Exception as err:  # the runs are safe on disk; say why the tables are missing
+        print(f"error: could not compile the tables of {out}: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    if failures:
+        print(f"\n{len(failures)} run(s) failed:", file=sys.stderr)
+        for f in failures:
+            print(f"  {f['run_id']}: {f['error']}\n    notebook: {f['notebook']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command == "grids":
+        for name in available():
+            g = load_grid(name)
+            print(f"{name:20s} {len(g.rows)} rows  {g.title}")
+        return 0
+    if args.command == "run":
+        return _run(args, parser)
+    from uniuncer_mini.tables import TableError, compare, compile_tables
+    try:
+        if args.command == "tables":
+            written = compile_tables(args.sweep)
+            for name, files in written.items():
+                print(f"## {name}\n{files['markdown']}\n")
+        else:
+            print(compare(args.a, args.b, args.out))
+    except TableError as err:
+        parser.error(str(err))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

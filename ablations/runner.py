@@ -1,0 +1,169 @@
+"""The sweep runner: notebook 03 executed with papermill once per (grid row, seed), in parallel,
+resumable, one lock per output folder.
+
+    results/NAME/sweep.json                     grid, preset, seeds of the sweep
+    results/NAME/runs/<row>__seed<k>/           config.json, metrics.json, notebook.ipynb, log.csv, ...
+    results/NAME/tables/                        compiled at the end (uniuncer_mini.tables)
+
+A run is complete when its metrics.json (written atomically, last) is readable and its
+config.json equals the config this sweep would give it; complete runs are skipped, the others
+(failed, interrupted, or made with other arguments) are run again.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from uniuncer_mini.files import write_json
+from uniuncer_mini.runconfig import RunConfig
+
+from .grid import Grid, Row
+
+NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_train_and_evaluate.py"
+NOTEBOOK_FLAGS = {"s_uncer": "S_UNCER", "d_uncer": "D_UNCER", "uncer_gate": "UNCER_GATE", "gate_target": "GATE_TARGET"}
+REQUIRED_METRICS = ("l2_avg", "col_avg", "l2_avg_step", "col_avg_step", "test_scenes")
+
+
+class SweepLocked(RuntimeError):
+    """Another runner works on this output folder."""
+
+
+@dataclass(frozen=True)
+class Run:
+    run_id: str
+    row: str
+    seed: int
+    config: RunConfig
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.config.out)
+
+    def parameters(self) -> dict:
+        """Typed papermill parameters of notebook 03 that rebuild exactly self.config."""
+        values = self.config.to_dict()
+        params = {NOTEBOOK_FLAGS[k]: values.pop(k) for k in NOTEBOOK_FLAGS}
+        params.update(SEED=values.pop("seed"), PRESET=values.pop("preset"), OUT=values.pop("out"),
+                      PROGRESS=False, SHOW_SCENES=2)
+        defaults = RunConfig().to_dict()
+        params["OPTIONS"] = {k: v for k, v in values.items() if v != defaults[k]}
+        return params
+
+
+def plan_runs(grid: Grid, preset: str, seeds: list[int], out: Path, threads: int = 1) -> list[Run]:
+    """Every (row, seed) of the sweep, validated (RunConfig) before anything is written."""
+    runs = []
+    for row in grid.rows:
+        for seed in seeds:
+            run_id = f"{row.name}__seed{seed}"
+            cfg = RunConfig.from_dict({**row.config, "seed": seed, "preset": preset, "threads": threads,
+                                       "out": str((out / "runs" / run_id).resolve())})
+            runs.append(Run(run_id, row.name, seed, cfg))
+    return runs
+
+
+def is_complete(run: Run) -> bool:
+    try:
+        metrics = json.loads((run.folder / "metrics.json").read_text())
+        config = json.loads((run.folder / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return config == run.config.to_dict() and all(k in metrics for k in REQUIRED_METRICS)
+
+
+@contextmanager
+def sweep_lock(out: Path):
+    """Exclusive lock on out/.lock for as long as this runner (or a worker it forked) lives."""
+    out.mkdir(parents=True, exist_ok=True)
+    handle = open(out / ".lock", "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise SweepLocked(f"another runner is working on {out} ({holder}); wait for it to finish or stop it") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}")
+    handle.flush()
+    try:
+        yield
+    finally:
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
+
+
+def execute(run: Run) -> dict:
+    """Execute notebook 03 for one run (in a worker process); never raises."""
+    import jupytext
+    import papermill
+
+    t0 = time.perf_counter()
+    run.folder.mkdir(parents=True, exist_ok=True)
+    notebook = run.folder / "notebook.ipynb"
+    result = {"run_id": run.run_id, "notebook": str(notebook), "ok": False, "error": None}
+    try:
+        papermill.execute_notebook(jupytext.read(NOTEBOOK), str(notebook), parameters=run.parameters(),
+                                   kernel_name="python3", language="python", cwd=str(NOTEBOOK.parent),
+                                   progress_bar=False)
+        result["ok"] = is_complete(run)
+        if not result["ok"]:
+            result["error"] = "the notebook finished but metrics.json is missing or does not match the config"
+    except papermill.PapermillExecutionError as err:
+        result["error"] = f"{err.ename}: {err.evalue}".strip()
+    except Exception as err:  # a dead kernel, a missing kernel, ...: reported, the sweep goes on
+        result["error"] = f"{type(err).__name__}: {err}".splitlines()[0]
+    result["seconds"] = time.perf_counter() - t0
+    return result
+
+
+def _summary_line(run: Run, result: dict) -> str:
+    if not result["ok"]:
+        return f"FAILED {run.run_id} after {result['seconds']:.0f} s: {result['error']}"
+    m = json.loads((run.folder / "metrics.json").read_text())
+    return f"done   {run.run_id} in {result['seconds']:.0f} s: L2 avg {m['l2_avg']:.3f} m, col avg {m['col_avg']:.2f} %"
+
+
+def prepare_worlds(runs: list[Run]):
+    """Generate (or find in the cache) every dataset the runs need, once, before the workers start."""
+    from uniuncer_mini.run import datasets
+    seen = set()
+    for run in runs:
+        key = (json.dumps(run.config.world, sort_keys=True), run.config.preset, run.config.data_seed,
+               tuple(run.config.resolved(f"{p}_scenes") for p in ("train", "val", "test")))
+        if key not in seen:
+            seen.add(key)
+            datasets(run.config, progress=True)
+
+
+def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: dict) -> list[dict]:
+    """Run what is not complete; returns the failures (run id, error line, notebook path)."""
+    with sweep_lock(out):
+        write_json(out / "sweep.json", {**sweep_info, "grid": grid.to_dict()})
+        todo = [r for r in runs if not is_complete(r)]
+        skipped = len(runs) - len(todo)
+        print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run on {workers} workers")
+        failures = []
+        if todo:
+            prepare_worlds(todo)
+            os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"  # one thread per worker's kernel
+            bar = tqdm(total=len(todo), desc="runs", unit="run")
+            with ProcessPoolExecutor(workers) as pool:
+                futures = {pool.submit(execute, run): run for run in todo}
+                for future in as_completed(futures):
+                    run, result = futures[future], future.result()
+                    bar.write(_summary_line(run, result))
+                    bar.update()
+                    if not result["ok"]:
+                        failures.append(result)
+            bar.close()
+    return failures

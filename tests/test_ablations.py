@@ -1,0 +1,144 @@
+"""The sweep runner end to end with the smoke preset, resume after a kill, failures, the lock,
+bad grids and arguments."""
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ablations import __main__ as cli
+from ablations.grid import GridError, available, load_grid
+from ablations.runner import Run, is_complete, plan_runs, run_sweep, sweep_lock
+
+ROOT = Path(__file__).resolve().parent.parent
+TWO_ROWS = """title = "two rows"
+paper = "tab4_nuscenes_ablation.csv"
+[[rows]]
+name = "baseline"
+label = "Baseline"
+paper_row = "SparseDrive"
+[[rows]]
+name = "d_uncer"
+label = "+D-Uncer"
+paper_row = "+D-Uncer"
+d_uncer = true
+"""
+
+
+@pytest.fixture
+def two_rows(tmp_path):
+    path = tmp_path / "two_rows.toml"
+    path.write_text(TWO_ROWS)
+    return path
+
+
+@pytest.fixture(scope="module")
+def shared_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+def _runner(args, cache, **kwargs):
+    env = {**os.environ, "UNIUNCER_CACHE": str(cache)}
+    return subprocess.Popen([sys.executable, "-m", "ablations", "run", *map(str, args)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
+
+
+def test_the_shipped_grids_load():
+    assert {"nuscenes_ablation", "main", "factorial"} <= set(available())
+    assert [r.name for r in load_grid("nuscenes_ablation").rows] == ["baseline", "s_uncer", "d_uncer", "s_d_uncer", "full"]
+    assert len(load_grid("factorial").rows) == 8
+    main = load_grid("main")
+    assert main.baseline.name == "baseline" and [r.context for r in main.rows] == [True, True, False, False]
+
+
+@pytest.mark.parametrize("text, message", [
+    ('title = "t"\n[[rows]]\nname = "a"\ncolour = "red"\n', "row 1 ('a'): unknown key 'colour'"),
+    ('title = "t"\n[[rows]]\nname = "a"\ns_uncer = "yes"\n', "row 1 ('a'): RunConfig.s_uncer"),
+    ('title = "t"\n[[rows]]\nname = "a"\n[[rows]]\nname = "a"\n', "row 2 ('a'): key 'name' repeats"),
+    ('title = "t"\n[[rows]]\nname = "a"\nseed = 3\n', "key 'seed' is set by the runner"),
+    ('title = "t"\n[[rows]]\nlabel = "no name"\n', "row 1: key 'name'"),
+    ('title = "t"\nrows = 3\n', "needs at least one"),
+    ('title = \n', "not valid TOML"),
+])
+def test_malformed_grid_names_file_row_and_key(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(GridError) as err:
+        load_grid(str(path))
+    assert str(path) in str(err.value) and message in str(err.value)
+
+
+def test_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, two_rows):
+    out = tmp_path / "never"
+    for argv in (["run", "no_such_grid"], ["run", "main", "--preset", "huge"], ["run", "main", "--workers", "0"],
+                 ["run", "main", "--seeds", "1", "1"], ["run", "main", "--flag"], ["tables", str(tmp_path)]):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(argv + (["--out", str(out)] if argv[0] == "run" else []))
+        assert exit_.value.code == 2, argv
+    assert "unknown grid 'no_such_grid'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cache):
+    out = tmp_path / "sweep"
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--workers", "1", "--out", out], shared_cache,
+                   start_new_session=True)
+    first = None
+    deadline = time.time() + 240
+    while time.time() < deadline and first is None:
+        done = sorted(out.glob("runs/*/metrics.json"))
+        first = done[0] if done else None
+        time.sleep(0.5)
+    assert first is not None, "no run finished in time"
+    os.killpg(proc.pid, signal.SIGKILL)          # the runner, its worker and the kernel
+    proc.wait()
+    before = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.json")}
+    assert all(json.loads(p.read_text())["l2_avg"] > 0 for p in before)   # nothing half-written
+    time.sleep(1.5)                               # let the orphaned kernel notice its parent is gone
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--workers", "2", "--out", out], shared_cache)
+    log, _ = proc.communicate(timeout=400)
+    assert proc.returncode == 0, log
+    assert f"{len(before)} complete already" in log
+    runs = sorted(out.glob("runs/*/metrics.json"))
+    assert len(runs) == 4
+    for p, mtime in before.items():
+        assert p.stat().st_mtime_ns == mtime      # not run twice
+    assert all((p.parent / "notebook.ipynb").exists() for p in runs)
+    assert (out / "tables" / "tab4.md").exists() and "+D-Uncer" in log
+    # a third call has nothing to do
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--out", out], shared_cache)
+    log, _ = proc.communicate(timeout=200)
+    assert proc.returncode == 0 and "4 complete already, 0 to run" in log
+
+
+class BadParameterRun(Run):
+    """A run whose notebook gets a string where a boolean belongs."""
+
+    def parameters(self):
+        return {**super().parameters(), "S_UNCER": "yes"}
+
+
+def test_a_failing_run_is_reported_while_the_others_finish(tmp_path, two_rows, shared_cache, monkeypatch, capsys):
+    monkeypatch.setenv("UNIUNCER_CACHE", str(shared_cache))
+    grid = load_grid(str(two_rows))
+    out = tmp_path / "sweep"
+    good, bad = plan_runs(grid, "smoke", [0], out)
+    bad = BadParameterRun(**{f.name: getattr(bad, f.name) for f in dataclasses.fields(Run)})
+    failures = run_sweep(grid, [good, bad], out, workers=2, sweep_info={"preset": "smoke", "seeds": [0]})
+    assert [f["run_id"] for f in failures] == [bad.run_id]
+    assert "s_uncer" in failures[0]["error"] and Path(failures[0]["notebook"]).exists()
+    assert is_complete(good) and not (bad.folder / "metrics.json").exists()
+    assert "FAILED d_uncer__seed0" in capsys.readouterr().out
+
+
+def test_a_second_runner_is_refused(tmp_path, two_rows, capsys):
+    out = tmp_path / "sweep"
+    with sweep_lock(out):
+        assert cli.main(["run", str(two_rows), "--preset", "smoke", "--out", str(out)]) == 2
+    assert "another runner is working on" in capsys.readouterr().err
+    assert not (out / "runs").exists()

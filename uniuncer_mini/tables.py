@@ -1,0 +1,275 @@
+"""Paper-like tables of a sweep folder, and comparisons across sweeps and with the paper.
+
+    results/NAME/sweep.json + runs/<row>__seed<k>/{metrics.json, per_scene.npz}
+        -> results/NAME/tables/{tab4, tab4_step, tab1, tab5, uncertainty}.{csv, md, tex}
+
+Every cell is mean ± s.d. over seeds; the best value of a column is bold. Beside each row: the
+relative change of the average L2 and collision rate vs the baseline row, with a paired bootstrap
+95 % interval (the same test scenes resampled for both rows, seeds paired), starred where it
+excludes zero.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .baselines import HORIZONS
+from .files import atomic_write
+
+PAPER_DIR = Path(__file__).resolve().parent.parent / "results" / "paper"
+HORIZON_NAMES = ("1s", "2s", "3s", "avg")
+FLAG_COLUMNS = {"s_uncer": "S-Uncer", "d_uncer": "D-Uncer", "uncer_gate": "Uncer-Gate"}
+UNCERTAINTY = ("nll", "crps", "cov50", "cov90", "miscal", "spearman")
+BOOTSTRAP_SAMPLES = 2000
+
+
+class TableError(ValueError):
+    """A sweep folder that cannot be tabulated; the message names the file."""
+
+
+def metric_names(kind: str, suffix: str = "") -> list[str]:
+    return [f"{kind}_{h}{suffix}" for h in HORIZON_NAMES]
+
+
+def load_sweep(sweep: Path) -> tuple[dict, pd.DataFrame]:
+    """(sweep.json, one DataFrame row per finished run: row, seed and its metrics)."""
+    sweep = Path(sweep)
+    try:
+        info = json.loads((sweep / "sweep.json").read_text())
+    except (OSError, ValueError) as err:
+        raise TableError(f"{sweep}: not a sweep folder ({sweep / 'sweep.json'}: {err})") from None
+    records = []
+    for row in info["grid"]["rows"]:
+        for seed in info["seeds"]:
+            path = sweep / "runs" / f"{row['name']}__seed{seed}" / "metrics.json"
+            if path.exists():
+                try:
+                    records.append({"row": row["name"], "seed": seed, **json.loads(path.read_text())})
+                except ValueError as err:
+                    raise TableError(f"{path}: corrupt ({err})") from None
+    if not records:
+        raise TableError(f"{sweep}: no finished run (no runs/*/metrics.json)")
+    return info, pd.DataFrame(records)
+
+
+def per_scene_averages(run_folder: Path) -> dict:
+    """Per test scene, its contribution to l2_avg and col_avg (ST-P3): their means over scenes are
+    exactly the metrics, so resampling scenes resamples the metrics."""
+    with np.load(run_folder / "per_scene.npz") as z:
+        l2, col = z["l2"], 100.0 * (z["collision"] & ~z["expert_collision"])
+    return {name: np.mean([v[:, :h].mean(1) for h in HORIZONS], axis=0) for name, v in (("l2_avg", l2), ("col_avg", col))}
+
+
+def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0):
+    """Relative change (%) of mean(a) vs mean(b) and its bootstrap 95 % interval. a, b: (seeds,
+    scenes) per-scene values of the same seeds and scenes; scenes are resampled, paired."""
+    base = b.mean()
+    if base == 0:
+        return float("nan"), float("nan"), float("nan")
+    idx = np.random.default_rng(seed).integers(0, a.shape[1], (samples, a.shape[1]))
+    ra, rb = a[:, idx].mean(axis=(0, 2)), b[:, idx].mean(axis=(0, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = 100 * (ra - rb) / rb
+    lo, hi = np.nanpercentile(rel, [2.5, 97.5])
+    return float(100 * (a.mean() - base) / base), float(lo), float(hi)
+
+
+def changes_vs_baseline(sweep: Path, info: dict) -> pd.DataFrame:
+    """Per row: relative change (%) of l2_avg and col_avg vs the baseline row, paired bootstrap CI."""
+    rows = info["grid"]["rows"]
+    baseline = next(r["name"] for r in rows if not r.get("context"))
+    out = {}
+    for row in rows:
+        seeds = [s for s in info["seeds"] if all((sweep / "runs" / f"{n}__seed{s}" / "per_scene.npz").exists()
+                                                 for n in (row["name"], baseline))]
+        if not seeds:
+            continue
+        ours = [per_scene_averages(sweep / "runs" / f"{row['name']}__seed{s}") for s in seeds]
+        base = [per_scene_averages(sweep / "runs" / f"{baseline}__seed{s}") for s in seeds]
+        cells = {}
+        for metric in ("l2_avg", "col_avg"):
+            rel, lo, hi = paired_bootstrap(np.stack([o[metric] for o in ours]), np.stack([b[metric] for b in base]))
+            cells.update({f"d_{metric}": rel, f"d_{metric}_lo": lo, f"d_{metric}_hi": hi})
+        out[row["name"]] = cells
+    return pd.DataFrame(out).T
+
+
+def _fmt(mean: float, sd: float, n: int, digits: int) -> str:
+    if mean != mean:
+        return "-"
+    return f"{mean:.{digits}f}" if n < 2 else f"{mean:.{digits}f} ± {sd:.{digits}f}"
+
+
+def _change(rel, lo, hi) -> str:
+    if rel != rel:
+        return "-"
+    star = "*" if lo > 0 or hi < 0 else ""
+    return f"{rel:+.1f} [{lo:+.1f}, {hi:+.1f}]{star}"
+
+
+def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: list[str], better: dict,
+                flags: bool, include_context: bool, digits: int = 3) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """(display table of strings, numeric table, {column: best row label}). better: metric ->
+    "min" | "max" | a nominal value (closest wins)."""
+    grid_rows = [r for r in info["grid"]["rows"] if include_context or not r.get("context")]
+    grouped = runs.groupby("row")
+    display, numeric, best = {}, {}, {}
+    for row in grid_rows:
+        if row["name"] not in grouped.groups:
+            continue
+        g = grouped.get_group(row["name"])
+        cells, nums = {}, {"n_seeds": len(g)}
+        if flags:
+            config = row["config"]
+            cells.update({label: "✓" if config.get(flag) else "" for flag, label in FLAG_COLUMNS.items()})
+        for m in metrics:
+            values = pd.to_numeric(g[m], errors="coerce") if m in g else pd.Series([np.nan])
+            mean = float(values.mean())
+            sd = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            cells[m], nums[m], nums[m + "_sd"] = _fmt(mean, sd, len(g), digits), mean, sd
+        if row["name"] in changes.index:
+            c = changes.loc[row["name"]]
+            for metric in ("l2_avg", "col_avg"):
+                if metric in metrics:
+                    cells[f"Δ {metric} %"] = _change(c[f"d_{metric}"], c[f"d_{metric}_lo"], c[f"d_{metric}_hi"])
+                    nums.update({k: c[k] for k in (f"d_{metric}", f"d_{metric}_lo", f"d_{metric}_hi")})
+        display[row["label"]], numeric[row["label"]] = cells, nums
+    display, numeric = pd.DataFrame(display).T, pd.DataFrame(numeric).T
+    for m, rule in better.items():
+        col = numeric[m].dropna() if m in numeric else pd.Series(dtype=float)
+        if len(col) > 1 and col.nunique() > 1:
+            best[m] = (col.idxmin() if rule == "min" else col.idxmax() if rule == "max"
+                       else (col - rule).abs().idxmin())
+    return display, numeric, best
+
+
+def _write(tables_dir: Path, name: str, display: pd.DataFrame, numeric: pd.DataFrame, best: dict, caption: str) -> dict:
+    md_frame = display.copy()
+    for col, label in best.items():
+        md_frame.loc[label, col] = f"**{md_frame.loc[label, col]}**"
+    markdown = f"{caption}\n\n{md_frame.to_markdown()}\n"
+    styler = display.style.apply(lambda s: ["font-weight: bold" if best.get(s.name) == i else "" for i in s.index])
+    latex = styler.to_latex(hrules=True, caption=caption.replace("%", r"\%").replace("±", r"$\pm$"),
+                            label=f"tab:{name}", convert_css=True, position="htbp")
+    latex = latex.replace("±", r"$\pm$").replace("✓", r"\checkmark").replace("Δ", r"$\Delta$").replace("%", r"\%")
+    for suffix, text in (("md", markdown), ("tex", latex), ("csv", numeric.to_csv(index_label="method"))):
+        atomic_write(tables_dir / f"{name}.{suffix}", lambda tmp, text=text: Path(tmp).write_text(text))
+    return {"markdown": markdown, "display": display, "numeric": numeric}
+
+
+def compile_tables(sweep) -> dict:
+    """Write the sweep's tables; returns {name: {"markdown", "display", "numeric"}}."""
+    sweep = Path(sweep)
+    info, runs = load_sweep(sweep)
+    changes = changes_vs_baseline(sweep, info)
+    seeds = sorted(runs["seed"].unique())
+    scenes = int(runs["test_scenes"].max())
+    base = (f"{info['grid']['title']}. Mean ± s.d. over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
+            f"{scenes} test scenes, preset {info['preset']}.")
+    delta = (" Δ: change of the average vs the baseline row in %, [paired bootstrap 95 % interval over test "
+             "scenes]; * where the interval excludes 0.")
+    l2, col = metric_names("l2"), metric_names("col")
+    lower = {m: "min" for m in l2 + col}
+    specs = {
+        "tab4": (l2 + col, lower, True, False, " L2 in m, collision rate in %, ST-P3 convention." + delta),
+        "tab4_step": (metric_names("l2", "_step") + metric_names("col", "_step"),
+                      {m: "min" for m in metric_names("l2", "_step") + metric_names("col", "_step")}, True, False,
+                      " Per-step convention (the value at t)."),
+        "tab1": (l2 + col, lower, False, True, " L2 in m, collision rate in %, ST-P3 convention." + delta),
+        "tab5": (["params_m", "fps"], {"fps": "max"}, False, True, " Parameters in millions; frames per second at "
+                 "batch 1 on this machine's CPU (one thread in a sweep)."),
+        "uncertainty": ([f"{br}_{k}" for br in ("map", "agent") for k in UNCERTAINTY],
+                        {**{f"{br}_{k}": "min" for br in ("map", "agent") for k in ("nll", "crps", "miscal")},
+                         **{f"{br}_spearman": "max" for br in ("map", "agent")},
+                         **{f"{br}_cov{p}": p / 100 for br in ("map", "agent") for p in (50, 90)}},
+                        False, False, " Laplace heads only: NLL, CRPS (m), coverage of the central 50 / 90 % "
+                        "intervals, miscalibration area, Spearman correlation of b with the true noise scale."),
+    }
+    written = {}
+    for name, (metrics, better, flags, context, note) in specs.items():
+        display, numeric, best = build_table(info, runs, changes, metrics, better, flags, context)
+        if name == "uncertainty":
+            display = display[[c for c in display.columns if (display[c] != "-").any()]]
+            if display.empty:
+                continue
+        written[name] = _write(sweep / "tables", name, display, numeric, best, base + note)
+    return written
+
+
+def _interval(values: pd.Series) -> tuple[float, float]:
+    """95 % t-interval of the mean over seeds; NaN with fewer than 2 seeds."""
+    v = pd.to_numeric(values, errors="coerce").dropna()
+    if len(v) < 2:
+        return float("nan"), float("nan")
+    half = stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v))
+    return float(v.mean() - half), float(v.mean() + half)
+
+
+def compare_sweeps(a: Path, b: Path) -> pd.DataFrame:
+    """Rows present in both sweeps, per metric: both means, the difference B - A, and whether the
+    two 95 % intervals of the mean over seeds overlap."""
+    (info_a, runs_a), (_, runs_b) = load_sweep(a), load_sweep(b)
+    out = []
+    for row in info_a["grid"]["rows"]:
+        ga, gb = runs_a[runs_a["row"] == row["name"]], runs_b[runs_b["row"] == row["name"]]
+        if ga.empty or gb.empty:
+            continue
+        for m in metric_names("l2") + metric_names("col"):
+            (la, ha), (lb, hb) = _interval(ga[m]), _interval(gb[m])
+            overlap = "n/a (one seed)" if la != la or lb != lb else ("yes" if la <= hb and lb <= ha else "no")
+            out.append({"row": row["label"], "metric": m, "A": ga[m].mean(), "B": gb[m].mean(),
+                        "B - A": gb[m].mean() - ga[m].mean(), "intervals overlap": overlap})
+    if not out:
+        raise TableError(f"{a} and {b} have no row in common")
+    return pd.DataFrame(out)
+
+
+def compare_with_paper(sweep: Path) -> pd.DataFrame:
+    """Our rows beside the paper's: values, change vs each one's baseline, and whether ours goes
+    in the paper's direction (or is inside noise: its bootstrap interval contains 0)."""
+    info, runs = load_sweep(sweep)
+    grid = info["grid"]
+    if not grid.get("paper"):
+        raise TableError(f"{sweep}: grid {grid['name']!r} names no paper table")
+    paper = pd.read_csv(PAPER_DIR / grid["paper"]).set_index("method")
+    changes = changes_vs_baseline(sweep, info)
+    baseline = next(r for r in grid["rows"] if not r.get("context"))
+    out = []
+    for row in grid["rows"]:
+        if not row.get("paper_row") or row["name"] not in changes.index or row["paper_row"] not in paper.index:
+            continue
+        record = {"row": row["label"], "paper row": row["paper_row"]}
+        for m in ("l2_avg", "col_avg"):
+            ours = runs.loc[runs["row"] == row["name"], m].mean()
+            p, p0 = paper.loc[row["paper_row"], m], paper.loc[baseline["paper_row"], m]
+            rel_paper = 100 * (p - p0) / p0 if p0 else float("nan")
+            c = changes.loc[row["name"]]
+            rel, lo, hi = c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"]
+            if row["name"] == baseline["name"]:
+                verdict = "baseline"
+            elif rel_paper == 0 or rel_paper != rel_paper:
+                verdict = "paper: no change" + ("; ours inside noise" if lo <= 0 <= hi else "; ours changes")
+            elif lo <= 0 <= hi:
+                verdict = "inside noise"
+            else:
+                verdict = "same" if np.sign(rel) == np.sign(rel_paper) else "opposite"
+            record.update({f"ours {m}": ours, f"paper {m}": p, f"ours Δ{m} %": _change(rel, lo, hi),
+                           f"paper Δ{m} %": f"{rel_paper:+.1f}", f"{m} direction": verdict})
+        out.append(record)
+    return pd.DataFrame(out)
+
+
+def compare(a, b, out=None) -> str:
+    """Write and return (markdown) the comparison of sweep a with sweep b, or with "paper"."""
+    a = Path(a)
+    table = compare_with_paper(a) if str(b) == "paper" else compare_sweeps(a, Path(b))
+    name = "compare_paper" if str(b) == "paper" else f"compare_{Path(b).name}"
+    folder = Path(out) if out else a / "tables"
+    markdown = f"{a} vs {b}\n\n{table.to_markdown(index=False, floatfmt='.3f')}\n"
+    atomic_write(folder / f"{name}.md", lambda tmp: Path(tmp).write_text(markdown))
+    atomic_write(folder / f"{name}.csv", lambda tmp: table.to_csv(tmp, index=False))
+    return markdown
