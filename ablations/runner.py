@@ -111,7 +111,11 @@ def execute(run: Run) -> dict:
     run.folder.mkdir(parents=True, exist_ok=True)
     notebook = run.folder / "notebook.ipynb"
     result = {"run_id": run.run_id, "notebook": str(notebook), "ok": False, "error": None}
+    saved_stderr = os.dup(2)
     try:
+        # the kernel inherits this worker's stderr: its log lines go to the run folder, not the terminal
+        with open(run.folder / "kernel.log", "w") as log:
+            os.dup2(log.fileno(), 2)
         papermill.execute_notebook(jupytext.read(NOTEBOOK), str(notebook), parameters=run.parameters(),
                                    kernel_name="python3", language="python", cwd=str(NOTEBOOK.parent),
                                    progress_bar=False)
@@ -122,6 +126,9 @@ def execute(run: Run) -> dict:
         result["error"] = f"{err.ename}: {err.evalue}".strip()
     except Exception as err:  # a dead kernel, a missing kernel, ...: reported, the sweep goes on
         result["error"] = f"{type(err).__name__}: {err}".splitlines()[0]
+    finally:
+        os.dup2(saved_stderr, 2)
+        os.close(saved_stderr)
     result["seconds"] = time.perf_counter() - t0
     return result
 

@@ -89,6 +89,7 @@ if (run_dir / "log.csv").exists():
     terms = [c for c in log.columns if c not in ("epoch", "step", "lr", "loss", "val_l2_avg", "seconds")]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 3.5))
     log.plot(x="epoch", y=terms + ["loss"], ax=ax0, logy=True, title="training loss terms (weighted)")
+    ax0.legend(fontsize=7, ncol=3)
     log.plot(x="epoch", y="val_l2_avg", ax=ax1, marker="o", title="validation L2 avg (m, ST-P3)", legend=False)
     fig.tight_layout()
     plt.show()

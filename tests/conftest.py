@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 
+from uniuncer_mini.files import write_json
+
 from uniuncer_mini.config import WorldConfig
 from uniuncer_mini.world import generate
 
@@ -20,3 +22,31 @@ def hard200():
 def _isolated_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("UNIUNCER_CACHE", str(tmp_path / "cache"))
     np.seterr(all="warn")
+
+
+ROWS = [{"name": "baseline", "label": "Baseline", "config": {}, "paper_row": "SparseDrive", "context": False},
+        {"name": "d_uncer", "label": "+D-Uncer", "config": {"d_uncer": True}, "paper_row": "+D-Uncer", "context": False}]
+
+
+def make_sweep(folder, l2_by_row, scenes=50, col_step=None):
+    """A sweep whose runs have per-step L2 constant over steps and scenes (so l2_* = the value) and
+    no collisions unless col_step = {row: step index that collides in every scene}."""
+    write_json(folder / "sweep.json", {"preset": "smoke", "seeds": [0, 1],
+                                       "grid": {"name": "t", "title": "T", "paper": "tab4_nuscenes_ablation.csv",
+                                                "rows": ROWS}})
+    for row, values in l2_by_row.items():
+        for seed, value in enumerate(values):
+            run = folder / "runs" / f"{row}__seed{seed}"
+            run.mkdir(parents=True, exist_ok=True)
+            collision = np.zeros((scenes, 6), bool)
+            if col_step and row in col_step:
+                collision[:, col_step[row]] = True
+            np.savez(run / "per_scene.npz", l2=np.full((scenes, 6), value), collision=collision,
+                     expert_collision=np.zeros((scenes, 6), bool))
+            col = 100 * collision.mean(0)
+            metrics = {f"l2_{h}": value for h in ("1s", "2s", "3s", "avg")}
+            metrics.update({f"l2_{h}_step": value for h in ("1s", "2s", "3s", "avg")})
+            metrics.update({f"col_{h}{s}": 0.0 for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")})
+            metrics.update(col_avg=float(np.mean([col[:h].mean() for h in (2, 4, 6)])), params_m=1.0, fps=100.0 + seed,
+                           test_scenes=scenes)
+            write_json(run / "metrics.json", metrics)

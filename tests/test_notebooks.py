@@ -4,6 +4,7 @@ from pathlib import Path
 import jupytext
 import papermill
 import pytest
+from conftest import make_sweep
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 # "{tmp}" is replaced by the test's temporary folder
@@ -12,6 +13,7 @@ SMOKE = {
     "02_model_walkthrough": {"PRESET": "smoke", "OUT": "{tmp}/model", "BATCH": 2, "SCENE": 1},
     "03_train_and_evaluate": {"S_UNCER": True, "D_UNCER": True, "UNCER_GATE": True, "PRESET": "smoke",
                               "OUT": "{tmp}/run", "PROGRESS": False, "SHOW_SCENES": 2},
+    "04_ablation_tables": {"SWEEP": "{tmp}/sweep"},
 }
 
 
@@ -24,6 +26,8 @@ def _execute(name, parameters, out):
 @pytest.mark.parametrize("name", sorted(SMOKE))
 def test_notebook_runs(name, tmp_path):
     parameters = {k: v.replace("{tmp}", str(tmp_path)) if isinstance(v, str) else v for k, v in SMOKE[name].items()}
+    if name == "04_ablation_tables":
+        make_sweep(tmp_path / "sweep", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
     _execute(name, parameters, tmp_path / f"{name}.ipynb")
     executed = jupytext.read(tmp_path / f"{name}.ipynb")
     assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")

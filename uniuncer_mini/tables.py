@@ -116,6 +116,7 @@ def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: 
     """(display table of strings, numeric table, {column: best row label}). better: metric ->
     "min" | "max" | a nominal value (closest wins)."""
     grid_rows = [r for r in info["grid"]["rows"] if include_context or not r.get("context")]
+    baseline = next(r["name"] for r in info["grid"]["rows"] if not r.get("context"))
     grouped = runs.groupby("row")
     display, numeric, best = {}, {}, {}
     for row in grid_rows:
@@ -131,7 +132,9 @@ def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: 
             mean = float(values.mean())
             sd = float(values.std(ddof=1)) if len(values) > 1 else 0.0
             cells[m], nums[m], nums[m + "_sd"] = _fmt(mean, sd, len(g), digits), mean, sd
-        if row["name"] in changes.index:
+        if row["name"] == baseline:
+            cells.update({f"Δ {m} %": "baseline" for m in ("l2_avg", "col_avg") if m in metrics})
+        elif row["name"] in changes.index:
             c = changes.loc[row["name"]]
             for metric in ("l2_avg", "col_avg"):
                 if metric in metrics:

@@ -1,0 +1,81 @@
+"""The table compiler, the paired bootstrap and the comparisons, on hand-made sweeps."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from uniuncer_mini import tables
+from conftest import make_sweep
+
+def test_means_sd_and_bold(tmp_path):
+    make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
+    written = tables.compile_tables(tmp_path)
+    numeric = pd.read_csv(tmp_path / "tables" / "tab4.csv", index_col="method")
+    assert numeric.loc["Baseline", "l2_avg"] == pytest.approx(1.1)
+    assert numeric.loc["Baseline", "l2_avg_sd"] == pytest.approx(np.std([1.0, 1.2], ddof=1))
+    assert numeric.loc["+D-Uncer", "n_seeds"] == 2
+    display = written["tab4"]["display"]
+    assert display.loc["+D-Uncer", "D-Uncer"] == "✓" and display.loc["Baseline", "D-Uncer"] == ""
+    assert display.loc["+D-Uncer", "l2_avg"] == "0.850 ± 0.071"
+    md = (tmp_path / "tables" / "tab4.md").read_text()
+    assert "**0.850 ± 0.071**" in md and "2 seed(s) (0, 1), 50 test scenes" in md
+    tex = (tmp_path / "tables" / "tab4.tex").read_text()
+    assert "\\toprule" in tex and "\\bottomrule" in tex and "\\bfseries 0.850 $\\pm$ 0.071" in tex
+    # the change vs the baseline: (0.85 - 1.1) / 1.1, exact since every scene has the same value
+    assert numeric.loc["+D-Uncer", "d_l2_avg"] == pytest.approx(100 * (0.85 - 1.1) / 1.1)
+    assert "*" in display.loc["+D-Uncer", "Δ l2_avg %"]
+    assert {"tab4", "tab4_step", "tab1", "tab5"} <= set(written)
+    assert written["tab5"]["display"].loc["Baseline", "fps"] == "100.500 ± 0.707"
+
+
+def test_paired_bootstrap_known_difference():
+    rng = np.random.default_rng(0)
+    b = rng.gamma(2.0, 0.5, (3, 400))
+    rel, lo, hi = tables.paired_bootstrap(b * 1.1, b)
+    assert rel == pytest.approx(10.0) and lo == pytest.approx(10.0) and hi == pytest.approx(10.0)
+    noise = b + rng.normal(0, 0.3, b.shape)           # no true difference: the interval holds 0
+    rel, lo, hi = tables.paired_bootstrap(noise, b)
+    assert lo < 0 < hi and hi - lo < 10
+    shifted = b + 0.1 + rng.normal(0, 0.05, b.shape)  # a true +10 % (mean of b is 1.0)
+    rel, lo, hi = tables.paired_bootstrap(shifted, b)
+    assert lo > 5 and hi < 15
+
+
+def test_compare_two_sweeps(tmp_path):
+    make_sweep(tmp_path / "a", {"baseline": [1.0, 1.02], "d_uncer": [0.80, 0.82]})
+    make_sweep(tmp_path / "b", {"baseline": [1.01, 1.03], "d_uncer": [0.60, 0.61]})
+    markdown = tables.compare(tmp_path / "a", tmp_path / "b")
+    table = pd.read_csv(tmp_path / "a" / "tables" / "compare_b.csv")
+    avg = table[table["metric"] == "l2_avg"].set_index("row")
+    assert avg.loc["Baseline", "intervals overlap"] == "yes"
+    assert avg.loc["+D-Uncer", "intervals overlap"] == "no"
+    assert avg.loc["+D-Uncer", "B - A"] == pytest.approx(0.605 - 0.81)
+    assert "l2_avg" in markdown
+
+
+def test_compare_with_the_paper(tmp_path):
+    # ours: D-Uncer lowers L2 (as the paper: 0.61 -> 0.57) and raises collisions (as the paper: 0.08 -> 0.11)
+    make_sweep(tmp_path, {"baseline": [1.0, 1.0], "d_uncer": [0.9, 0.9]}, col_step={"baseline": 5, "d_uncer": 1})
+    tables.compare(tmp_path, "paper")
+    table = pd.read_csv(tmp_path / "tables" / "compare_paper.csv").set_index("row")
+    assert table.loc["+D-Uncer", "paper l2_avg"] == 0.57
+    assert table.loc["+D-Uncer", "l2_avg direction"] == "same"
+    assert table.loc["+D-Uncer", "col_avg direction"] == "same"
+    make_sweep(tmp_path, {"baseline": [1.0, 1.0], "d_uncer": [1.1, 1.1]})
+    tables.compare(tmp_path, "paper")
+    table = pd.read_csv(tmp_path / "tables" / "compare_paper.csv").set_index("row")
+    assert table.loc["+D-Uncer", "l2_avg direction"] == "opposite"
+
+
+def test_not_a_sweep(tmp_path):
+    with pytest.raises(tables.TableError, match="not a sweep folder"):
+        tables.compile_tables(tmp_path)
+
+
+def test_command_line_tables_and_compare(tmp_path, capsys):
+    from ablations.__main__ import main
+    make_sweep(tmp_path / "a", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
+    assert main(["tables", str(tmp_path / "a")]) == 0
+    assert "## tab4" in capsys.readouterr().out
+    assert main(["compare", str(tmp_path / "a"), "paper"]) == 0
+    assert "+D-Uncer" in capsys.readouterr().out and (tmp_path / "a" / "tables" / "compare_paper.md").exists()
+    assert main(["grids"]) == 0 and "nuscenes_ablation" in capsys.readouterr().out
