@@ -62,7 +62,7 @@ def _run(args, parser) -> int:
     from uniuncer_mini.tables import compile_tables
     try:
         written = compile_tables(out)
-        print(written["tab4"]["markdown"])
+        print(written["tab1" if (grid.paper or "").startswith("tab1") else "tab4"]["markdown"])
         print(f"tables in {out / 'tables'}")
     except Exception as err:  # the runs are safe on disk; say why the tables are missing
         print(f"error: could not compile the tables of {out}: {type(err).__name__}: {err}", file=sys.stderr)

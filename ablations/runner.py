@@ -129,6 +129,8 @@ def execute(run: Run) -> dict:
     finally:
         os.dup2(saved_stderr, 2)
         os.close(saved_stderr)
+    if not result["ok"]:  # a run is complete only when its notebook finished: a resume runs it again
+        (run.folder / "metrics.json").unlink(missing_ok=True)
     result["seconds"] = time.perf_counter() - t0
     return result
 

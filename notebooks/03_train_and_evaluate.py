@@ -129,4 +129,4 @@ planning = pd.DataFrame({conv: {f"{m} {h}": stored[f"{m}_{h}{suffix}"] for m in 
 display(planning.style.format("{:.3f}"))
 branches = {br: {k[len(br) + 1:]: v for k, v in stored.items() if k.startswith(br + "_")} for br in ("map", "agent")}
 display(pd.DataFrame(branches).style.format("{:.3f}", na_rep="-"))
-print({k: stored[k] for k in ("params_m", "fps", "train_s", "test_scenes")})
+print({k: stored.get(k) for k in ("params_m", "fps", "train_s", "test_scenes")})

@@ -171,10 +171,13 @@ def compile_tables(sweep) -> dict:
     changes = changes_vs_baseline(sweep, info)
     seeds = sorted(runs["seed"].unique())
     scenes = int(runs["test_scenes"].max())
-    base = (f"{info['grid']['title']}. Mean ± s.d. over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
+    base = (f"{{layout}}: {info['grid']['title']}. Mean ± s.d. over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
             f"{scenes} test scenes, preset {info['preset']}.")
     delta = (" Δ: change of the average vs the baseline row in %, [paired bootstrap 95 % interval over test "
-             "scenes]; * where the interval excludes 0.")
+             "scenes, seeds paired: it does not cover seed-to-seed variance, the s.d. does]; * where the interval "
+             "excludes 0.")
+    layouts = {"tab4": "Tab. 4 layout", "tab4_step": "Tab. 4 layout, per step", "tab1": "Tab. 1 layout",
+               "tab5": "Tab. 5 layout", "uncertainty": "Uncertainty scores"}
     l2, col = metric_names("l2"), metric_names("col")
     lower = {m: "min" for m in l2 + col}
     specs = {
@@ -199,7 +202,7 @@ def compile_tables(sweep) -> dict:
             display = display[[c for c in display.columns if (display[c] != "-").any()]]
             if display.empty:
                 continue
-        written[name] = _write(sweep / "tables", name, display, numeric, best, base + note)
+        written[name] = _write(sweep / "tables", name, display, numeric, best, base.format(layout=layouts[name]) + note)
     return written
 
 
