@@ -142,3 +142,19 @@ def test_a_second_runner_is_refused(tmp_path, two_rows, capsys):
         assert cli.main(["run", str(two_rows), "--preset", "smoke", "--out", str(out)]) == 2
     assert "another runner is working on" in capsys.readouterr().err
     assert not (out / "runs").exists()
+
+
+def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path, two_rows, shared_cache, monkeypatch):
+    import jupytext
+    from ablations import runner
+    monkeypatch.setenv("UNIUNCER_CACHE", str(shared_cache))
+    notebook = jupytext.read(runner.NOTEBOOK)
+    notebook.cells.append(jupytext.reads('raise RuntimeError("a cell after the run")', fmt="py:percent").cells[0])
+    failing = tmp_path / "failing.py"
+    jupytext.write(notebook, failing, fmt="py:percent")
+    monkeypatch.setattr(runner, "NOTEBOOK", failing)
+    grid = load_grid(str(two_rows))
+    run = plan_runs(grid, "smoke", [0], tmp_path / "sweep")[0]
+    failures = run_sweep(grid, [run], tmp_path / "sweep", workers=1, sweep_info={"preset": "smoke", "seeds": [0]})
+    assert "a cell after the run" in failures[0]["error"]
+    assert not (run.folder / "metrics.json").exists() and not is_complete(run)
