@@ -28,7 +28,7 @@
 # notebook trains one with `PRESET` (the `quick` preset takes about a minute).
 
 # %% tags=["parameters"]
-RUN_DIR = ""                 # a finished run folder with config.json and best.pt; "" = train one now
+RUN_DIR = ""                 # a finished run folder (config.json, best.pt); empty: train one now
 PRESET = "quick"             # preset of the model trained when RUN_DIR is empty
 OUT = "../results/notebooks/02_model"  # where that model goes
 SEED = 0                     # seed of that model

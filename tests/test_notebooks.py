@@ -60,3 +60,13 @@ def test_notebook_03_gives_the_cli_numbers(tmp_path):
 
 def test_every_notebook_has_a_smoke_run():
     assert {p.stem for p in NOTEBOOKS.glob("*.py")} == set(SMOKE)
+
+
+@pytest.mark.parametrize("name", sorted(SMOKE))
+def test_papermill_parses_every_parameter(name, tmp_path):
+    nb = jupytext.read(NOTEBOOKS / f"{name}.py")
+    cell = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+    assigned = [line.split("=")[0].strip() for line in cell.source.splitlines() if line and not line.startswith("#")]
+    path = tmp_path / f"{name}.ipynb"
+    jupytext.write(nb, path)
+    assert list(papermill.inspect_notebook(str(path))) == assigned
