@@ -125,13 +125,11 @@ plt.show()
 from uniuncer_mini.matching import gather_matched
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-for ax, branch, gt_key in zip(axes, ("map", "agent"), ("map_points", "agent_vertices")):
+for ax, branch in zip(axes, ("map", "agent")):
     if out[f"{branch}_b"] is None:
         ax.set_title(f"{branch}: deterministic head (no b)")
         continue
-    b_i, q_i, g_i, _, rev = gather_matched(out[f"{branch}_matches"], batch[gt_key])
-    true = batch[f"{branch}_scale"][b_i, g_i]
-    true = torch.where(rev[:, None, None], true.flip(-2), true)
+    b_i, q_i, _, (true,) = gather_matched(out[f"{branch}_matches"], batch[f"{branch}_scale"])
     pred = out[f"{branch}_b"][b_i, q_i]
     if branch == "agent":
         true = true[:, -pred.shape[1]:]

@@ -70,3 +70,10 @@ def test_papermill_parses_every_parameter(name, tmp_path):
     path = tmp_path / f"{name}.ipynb"
     jupytext.write(nb, path)
     assert list(papermill.inspect_notebook(str(path))) == assigned
+
+
+def test_committed_reference_notebooks_have_no_outputs():
+    import nbformat
+    for path in sorted((NOTEBOOKS.parent / "results" / "reference").glob("*/runs/*/notebook.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code"), path

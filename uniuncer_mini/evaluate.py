@@ -16,15 +16,18 @@ from .train import predict_plans, to_batch
 
 
 @torch.no_grad()
-def perception_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64) -> dict:
-    """Per branch: detections per scene (for precision / recall) and the matched (mu, b, true
-    vertex, true scale) of every vertex (for the uncertainty scores)."""
+def model_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64) -> dict:
+    """One pass over the scenes: the plans (N, 6, 2) for the expert's command and, per branch,
+    detections per scene (for precision / recall) and the matched (mu, b, true vertex, true
+    scale) of every vertex (for the uncertainty scores)."""
     model.eval()
     out = {br: {"pred": [], "keep": [], "gt": [], "mu": [], "b": [], "y": [], "scale": []} for br in ("map", "agent")}
+    out["plan"] = []
     k = model.agent_vertex_count
     for start in range(0, len(data["raster"]), batch_size):
         batch = to_batch(data, slice(start, start + batch_size))
         o = model(batch)
+        out["plan"].append(model.select_plan(o, batch["command"]).numpy())
         for br, n_cls, verts, gt_verts in (("map", MAP_CLASSES, "map_mu", "map_points"),
                                            ("agent", AGENT_CLASSES, "agent_vertices", "agent_vertices")):
             keep = o[f"{br}_logits"].argmax(-1) < n_cls
@@ -35,14 +38,13 @@ def perception_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64)
                 out[br]["gt"].append(batch[gt_verts][i][gt_class[i] >= 0].numpy())
             if o[f"{br}_b"] is None:
                 continue
-            b_i, q_i, g_i, target, rev = gather_matched(o[f"{br}_matches"], batch[gt_verts])
-            scale = batch[f"{br}_scale"][b_i, g_i]
-            scale = torch.where(rev[:, None, None], scale.flip(-2), scale)
+            b_i, q_i, _, (target, scale) = gather_matched(o[f"{br}_matches"], batch[gt_verts], batch[f"{br}_scale"])
             mu = o[verts][b_i, q_i]
             if br == "agent":
                 mu, target, scale = mu[:, -k:], target[:, -k:], scale[:, -k:]
             for name, value in (("mu", mu), ("b", o[f"{br}_b"][b_i, q_i]), ("y", target), ("scale", scale)):
                 out[br][name].append(value.numpy())
+    out["plan"] = np.concatenate(out["plan"])
     return out
 
 
@@ -79,11 +81,15 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
 
 def evaluate(model, data: dict) -> tuple[dict, dict]:
     """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity."""
-    plans = constant_velocity(data["ego_status"]) if model is None else predict_plans(model, data)
+    outputs = model_outputs(model, data) if isinstance(model, MiniSparseDrive) else None
+    if outputs is not None:
+        plans = outputs["plan"]
+    else:
+        plans = constant_velocity(data["ego_status"]) if model is None else predict_plans(model, data)
     per_scene = per_scene_planning(plans, data)
     metrics = planning_metrics(per_scene)
-    if isinstance(model, MiniSparseDrive):
-        metrics.update(perception_metrics(perception_outputs(model, data)))
+    if outputs is not None:
+        metrics.update(perception_metrics(outputs))
     metrics.update(efficiency(model, data) if model is not None else {"params_m": 0.0})
     per_scene["plan"] = plans.astype(np.float32)
     return metrics, per_scene

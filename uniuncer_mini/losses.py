@@ -57,7 +57,7 @@ def losses(model, out: dict, batch: dict) -> dict:
     """Weighted loss terms (name -> scalar tensor); their sum is the training loss."""
     terms = {}
     terms["map_cls"] = _classification(out["map_logits"], out["map_matches"], batch["map_class"], MAP_CLASSES)
-    b_i, q_i, _, target, _ = gather_matched(out["map_matches"], batch["map_points"])
+    b_i, q_i, _, (target,) = gather_matched(out["map_matches"], batch["map_points"])
     map_b = out["map_b"][b_i, q_i] if out["map_b"] is not None else None
     terms["map_reg"] = _vertex_term(out["map_mu"][b_i, q_i], map_b, target)
 
@@ -65,7 +65,7 @@ def losses(model, out: dict, batch: dict) -> dict:
     terms["objectness"] = F.binary_cross_entropy_with_logits(out["objectness"], target,
                                                              pos_weight=torch.tensor(OBJECTNESS_POS_WEIGHT))
     terms["agent_cls"] = _classification(out["agent_logits"], out["agent_matches"], batch["agent_class"], AGENT_CLASSES)
-    b_i, q_i, g_i, target, _ = gather_matched(out["agent_matches"], batch["agent_vertices"])
+    b_i, q_i, g_i, (target,) = gather_matched(out["agent_matches"], batch["agent_vertices"])
     box_pred, box_gt = out["agent_box"][b_i, q_i], batch["agent_box"][b_i, g_i]
     terms["agent_box"] = ((_box_params(box_pred) - _box_params(box_gt)).abs().mean() if len(b_i)
                           else box_pred.sum() * 0.0)

@@ -45,13 +45,13 @@ def match(logits: torch.Tensor, vertices: torch.Tensor, gt_class: torch.Tensor, 
     return out
 
 
-def gather_matched(matches, gt_vertices: torch.Tensor):
-    """Flat (batch index, query index, gt slot) tensors of all matches, and the gt vertices in the
-    matched order (reversed where the match chose so): (K, V, 2)."""
+def gather_matched(matches, *slot_values: torch.Tensor):
+    """Flat (batch index, query index, gt slot) tensors of all K matches, and each of slot_values
+    (B, G, V, ...) (true vertices, true scales) gathered at the matched slots as (K, V, ...), in
+    the matched vertex order (reversed where the match chose so)."""
     b = np.concatenate([np.full(len(q), i) for i, (q, _, _) in enumerate(matches)]).astype(int)
     q = np.concatenate([m[0] for m in matches]).astype(int)
     g = np.concatenate([m[1] for m in matches]).astype(int)
     rev = torch.as_tensor(np.concatenate([m[2] for m in matches]).astype(bool))
-    target = gt_vertices[b, g]
-    target = torch.where(rev[:, None, None], target.flip(-2), target)
-    return torch.as_tensor(b), torch.as_tensor(q), torch.as_tensor(g), target, rev
+    aligned = [torch.where(rev[:, None, None], v[b, g].flip(-2), v[b, g]) for v in slot_values]
+    return torch.as_tensor(b), torch.as_tensor(q), torch.as_tensor(g), aligned

@@ -23,7 +23,7 @@ from .fusion import UncertaintyFusion
 from .gate import UncertaintyGate
 from .baselines import constant_velocity
 from .laplace import LaplaceHead
-from .matching import match
+from .matching import gather_matched, match
 from .observe import N_FUT, N_HIST
 
 MAP_CLASSES, AGENT_CLASSES = 3, 5
@@ -211,11 +211,9 @@ class MiniSparseDrive(nn.Module):
 
     @staticmethod
     def _oracle_scale(b, matches, true_scale):
+        b_i, q_i, _, (scale,) = gather_matched(matches, true_scale)
         b = b.clone()
-        for i, (q, g, rev) in enumerate(matches):
-            s = true_scale[i, g]
-            s = torch.where(torch.as_tensor(rev)[:, None, None], s.flip(-2), s)
-            b[i, q] = s.to(b)
+        b[b_i, q_i] = scale.to(b)
         return b
 
     # --- planning -------------------------------------------------------------------------------

@@ -79,7 +79,6 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
             (run_dir / name).unlink(missing_ok=True)
         write_json(run_dir / "config.json", cfg.to_dict())
     torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
-    torch.manual_seed(cfg.seed)
     t_start = time.perf_counter()
     data = datasets(cfg, progress)
     t_data = time.perf_counter()

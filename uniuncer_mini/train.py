@@ -3,7 +3,6 @@ schedule, a per-epoch log and the last and best checkpoints (best = lowest valid
 from __future__ import annotations
 
 import csv
-import os
 import time
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from scipy.cluster.vq import kmeans2
 from tqdm.auto import tqdm
 
 from .baselines import EgoMLP, constant_velocity
+from .files import atomic_write
 from .losses import check_finite, losses
 from .metrics import per_scene_planning, planning_metrics
 from .observe import COMMANDS
@@ -63,9 +63,7 @@ def validation_l2(model, data: dict, device: str) -> float:
 
 
 def _save(path: Path, model, epoch: int, val_l2: float):
-    tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "epoch": epoch, "val_l2": val_l2}, tmp)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: torch.save({"model": model.state_dict(), "epoch": epoch, "val_l2": val_l2}, tmp))
 
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
@@ -103,12 +101,13 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
                **{k: v / steps_per_epoch for k, v in sums.items()}, "val_l2_avg": val_l2,
                "seconds": time.perf_counter() - t0}
         history.append(row)
-        if val_l2 < best:
+        improved = val_l2 < best
+        if improved:
             best, best_state = val_l2, {k: v.detach().clone() for k, v in model.state_dict().items()}
         if run_dir is not None:
             _append_log(run_dir / "log.csv", row)
             _save(run_dir / "last.pt", model, epoch, val_l2)
-            if best_state is not None and val_l2 == best:
+            if improved:
                 _save(run_dir / "best.pt", model, epoch, val_l2)
     bar.close()
     model.load_state_dict(best_state)
