@@ -5,13 +5,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench clean-cache
+.PHONY: run test bench lab clean-cache
 
-$(STAMP): environment.txt pyproject.toml
+# JupyterLab settings of the project's environment: a double-click on a notebook's .py opens it as a notebook
+LAB_SETTINGS := $(VENV)/share/jupyter/lab/settings
+
+$(STAMP): environment.txt pyproject.toml jupyter/overrides.json
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; set PYTHON=/path/to/python3.11"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q -r environment.txt
 	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
+	mkdir -p $(LAB_SETTINGS) && cp jupyter/overrides.json $(LAB_SETTINGS)/overrides.json
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -19,6 +23,9 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/world_speed.py

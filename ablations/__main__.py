@@ -51,8 +51,10 @@ def _run(args, parser) -> int:
         grid = load_grid(args.grid)
         out = args.out or Path("results") / f"{grid.name}_{args.preset}"
         runs = plan_runs(grid, args.preset, args.seeds, out)
-    except ConfigError as err:
+    except (ConfigError, OSError, UnicodeDecodeError) as err:
         parser.error(str(err))
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out}: exists and is not a folder")
     try:
         failures = run_sweep(grid, runs, out, min(args.workers, len(runs)),
                              {"preset": args.preset, "seeds": args.seeds})
@@ -63,16 +65,26 @@ def _run(args, parser) -> int:
     try:
         written = compile_tables(out)
         print(written["tab1" if (grid.paper or "").startswith("tab1") else "tab4"]["markdown"])
+        for extra in ("ladder", "pairs"):
+            if extra in written:
+                print(written[extra]["markdown"])
         print(f"tables in {out / 'tables'}")
     except Exception as err:  # the runs are safe on disk; say why the tables are missing
         print(f"error: could not compile the tables of {out}: {type(err).__name__}: {err}", file=sys.stderr)
+        _report(failures)
         return 1
+    _report(failures)
+    return 1 if failures else 0
+
+
+def _report(failures: list[dict]):
+    """The failed runs, last, so the cause is what the user reads at the end."""
     if failures:
         print(f"\n{len(failures)} run(s) failed:", file=sys.stderr)
         for f in failures:
             print(f"  {f['run_id']}: {f['error']}\n    notebook: {f['notebook']}", file=sys.stderr)
-        return 1
-    return 0
+        print(f"error: {len(failures)} run(s) failed; the first: {failures[0]['run_id']}: {failures[0]['error']}",
+              file=sys.stderr)
 
 
 def main(argv=None) -> int:
@@ -80,12 +92,17 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == "grids":
         for name in available():
-            g = load_grid(name)
+            try:
+                g = load_grid(name)
+            except ConfigError as err:
+                parser.error(str(err))
             print(f"{name:20s} {len(g.rows)} rows  {g.title}")
         return 0
     if args.command == "run":
         return _run(args, parser)
     from uniuncer_mini.tables import TableError, compare, compile_tables
+    if getattr(args, "out", None) is not None and args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out}: exists and is not a folder")
     try:
         if args.command == "tables":
             written = compile_tables(args.sweep)

@@ -2,8 +2,9 @@
 
 A grid has a `title`, optionally the `paper` table it mirrors (a csv in results/paper/), and
 `[[rows]]`, each with a `name` (the run folder's prefix), a `label`, optionally the `paper_row` it
-stands for and `context = true` for reference rows, and the RunConfig fields it sets. The first
-non-context row is the baseline that the others are compared with. A malformed grid is refused
+stands for, `context = true` for reference rows, optionally `versus = "<row name>"` (the tables
+add this row's change against that one), and the RunConfig fields it sets. The first non-context
+row is the baseline that the others are compared with. A malformed grid is refused
 with a message naming the file, the row and the key.
 """
 from __future__ import annotations
@@ -18,7 +19,7 @@ from uniuncer_mini.config import ConfigError
 from uniuncer_mini.runconfig import RunConfig
 
 GRIDS = Path(__file__).resolve().parent / "grids"
-ROW_KEYS = {"name", "label", "paper_row", "context"}
+ROW_KEYS = {"name", "label", "paper_row", "context", "versus"}
 SWEEP_FIELDS = {"seed", "preset", "out", "threads"}  # set by the runner, not by a row
 GRID_KEYS = {"title", "paper", "rows"}
 
@@ -34,6 +35,7 @@ class Row:
     config: dict                # RunConfig fields the row sets
     paper_row: str | None = None
     context: bool = False       # a reference row, not part of the ablation
+    versus: str | None = None   # another row this one is compared with (tables: pairs)
 
 
 @dataclass(frozen=True)
@@ -103,10 +105,14 @@ def load_grid(name_or_path: str) -> Grid:
             RunConfig.from_dict(config)
         except ConfigError as err:
             raise GridError(f"{where}: {err}") from None
-        for key, kind in (("label", str), ("paper_row", str), ("context", bool)):
+        for key, kind in (("label", str), ("paper_row", str), ("context", bool), ("versus", str)):
             if key in row and not isinstance(row[key], kind):
                 raise GridError(f"{where}: key {key!r} must be a {kind.__name__}, got {row[key]!r}")
-        parsed.append(Row(name, row.get("label", name), config, row.get("paper_row"), row.get("context", False)))
+        parsed.append(Row(name, row.get("label", name), config, row.get("paper_row"), row.get("context", False),
+                          row.get("versus")))
+    for r in parsed:
+        if r.versus is not None and r.versus not in names:
+            raise GridError(f"{path}: row {r.name!r}: key 'versus' names no row of this grid ({r.versus!r})")
     if all(r.context for r in parsed):
         raise GridError(f"{path}: every row is a context row; the first non-context row is the baseline")
     paper = raw.get("paper")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -102,6 +103,21 @@ def sweep_lock(out: Path):
         handle.close()
 
 
+KERNEL = "uniuncer-mini-sweep"
+
+
+def sweep_kernel(folder: Path) -> str:
+    """Name of a kernelspec for the interpreter that runs the sweep, put first on JUPYTER_PATH, so
+    the notebooks run here whatever "python3" kernelspec comes earlier on the user's path."""
+    spec = folder / "kernels" / KERNEL
+    spec.mkdir(parents=True, exist_ok=True)
+    write_json(spec / "kernel.json", {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+                                      "display_name": f"uniuncer-mini sweep ({sys.executable})", "language": "python"})
+    path = [p for p in os.environ.get("JUPYTER_PATH", "").split(os.pathsep) if p and p != str(folder)]
+    os.environ["JUPYTER_PATH"] = os.pathsep.join([str(folder), *path])
+    return KERNEL
+
+
 def execute(run: Run) -> dict:
     """Execute notebook 03 for one run (in a worker process); never raises."""
     import jupytext
@@ -109,6 +125,7 @@ def execute(run: Run) -> dict:
 
     t0 = time.perf_counter()
     run.folder.mkdir(parents=True, exist_ok=True)
+    kernel = sweep_kernel(run.folder.parent.parent / ".kernel")
     notebook = run.folder / "notebook.ipynb"
     result = {"run_id": run.run_id, "notebook": str(notebook), "ok": False, "error": None}
     saved_stderr = os.dup(2)
@@ -117,7 +134,7 @@ def execute(run: Run) -> dict:
         with open(run.folder / "kernel.log", "w") as log:
             os.dup2(log.fileno(), 2)
         papermill.execute_notebook(jupytext.read(NOTEBOOK), str(notebook), parameters=run.parameters(),
-                                   kernel_name="python3", language="python", cwd=str(NOTEBOOK.parent),
+                                   kernel_name=kernel, language="python", cwd=str(NOTEBOOK.parent),
                                    progress_bar=False)
         result["ok"] = is_complete(run)
         if not result["ok"]:
@@ -159,6 +176,8 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
     with sweep_lock(out):
         write_json(out / "sweep.json", {**sweep_info, "grid": grid.to_dict()})
         todo = [r for r in runs if not is_complete(r)]
+        # the learned rows take longest: start them first, so the cheap ones fill the gaps at the end
+        todo.sort(key=lambda r: not (r.config.planner == "sparsedrive" and r.config.perception == "learned"))
         skipped = len(runs) - len(todo)
         print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run on {workers} workers")
         failures = []

@@ -1,11 +1,12 @@
 # ---
 # jupyter:
 #   jupytext:
+#     notebook_metadata_filter: -jupytext.text_representation.jupytext_version,-jupytext.text_representation.format_version
 #     text_representation:
 #       extension: .py
 #       format_name: percent
 #   kernelspec:
-#     display_name: Python 3
+#     display_name: Python 3 (ipykernel)
 #     language: python
 #     name: python3
 # ---
@@ -53,6 +54,7 @@ import pandas as pd
 import torch
 
 from uniuncer_mini.model import CURRENT_CHANNELS
+from uniuncer_mini.planner import AGENT_CLASSES, MAP_CLASSES
 from uniuncer_mini.observe import COMMANDS
 from uniuncer_mini.plotting import draw_plan, draw_scene, draw_uncertainty
 from uniuncer_mini.run import datasets, load_model, run_experiment
@@ -64,8 +66,9 @@ if not RUN_DIR:
     run_experiment(RunConfig(preset=PRESET, seed=SEED, s_uncer=True, d_uncer=True, uncer_gate=True, out=OUT))
     RUN_DIR = OUT
 cfg, model = load_model(RUN_DIR)
-if model.fusion is not None:
-    model.fusion.record_weights = True  # keep the attention weights for section 3
+fusion = model.planner.fusion
+if fusion is not None:
+    fusion.record_weights = True  # keep the attention weights for section 3
 if not (cfg.s_uncer and cfg.d_uncer and cfg.uncer_gate):
     print(f"note: {RUN_DIR} has s_uncer={cfg.s_uncer}, d_uncer={cfg.d_uncer}, uncer_gate={cfg.uncer_gate}; "
           "cells of the modules it lacks are skipped")
@@ -76,9 +79,11 @@ world = cfg.world_config()
 
 # %% [markdown]
 # ## 1 · Shapes, stage by stage
-# The encoder sees the current frame only (4 map channels, vehicles and vulnerable road users at
-# t); the past frames reach the planner only through the temporal features, which the gate
-# weights.
+# The encoder sees the current frame (4 map channels, vehicles and vulnerable road users at t)
+# and the vehicle channels of t-1 and t-2, from which the agent head estimates each agent's
+# velocity; all four frames reach the planner through the temporal features, which the gate
+# weighs. The planner reads one token per map element and per agent: its vertices, class
+# probabilities and velocity, plus its decoder query (`uniuncer_mini/planner.py`).
 
 # %%
 with torch.no_grad():
@@ -94,6 +99,7 @@ shapes = {
     "map mu (B, Q_m, 20, 2)": out["map_mu"].shape, "map b": out["map_b"].shape if out["map_b"] is not None else None,
     "agent box (B, Q_a, 5)": out["agent_box"].shape, "agent vertices mu (B, Q_a, 5, 2)": out["agent_vertices"].shape,
     "agent b": out["agent_b"].shape if out["agent_b"] is not None else None,
+    "agent velocity (B, Q_a, 2)": out["agent_velocity"].shape,
     "gate": out["gate"].shape if out["gate"] is not None else None,
     "trajectories (B, 3 cmd, K, 6, 2)": out["trajectories"].shape, "mode logits (B, 3, K)": out["mode_logits"].shape,
 }
@@ -110,8 +116,8 @@ i = SCENE
 fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 5))
 draw_scene(ax0, scene, world, title="truth")
 draw_scene(ax1, scene, world, title="predicted vertices, ellipses = b")
-keep_map = (out["map_logits"][i].argmax(-1) < 3).numpy()
-keep_agent = (out["agent_logits"][i].argmax(-1) < 5).numpy()
+keep_map = (out["map_logits"][i].argmax(-1) < MAP_CLASSES).numpy()
+keep_agent = (out["agent_logits"][i].argmax(-1) < AGENT_CLASSES).numpy()
 if out["map_b"] is not None:
     draw_uncertainty(ax1, out["map_mu"][i][keep_map].numpy(), out["map_b"][i][keep_map].numpy(), "tab:purple")
 if out["agent_b"] is not None:
@@ -149,11 +155,11 @@ plt.show()
 # `SCENE`. Detected elements are marked on the axes.
 
 # %%
-if model.fusion is not None:
-    branches = list(model.fusion.last_weights)
+if fusion is not None:
+    branches = list(fusion.last_weights)
     fig, axes = plt.subplots(1, len(branches), figsize=(5 * len(branches), 4), squeeze=False)
     for ax, branch in zip(axes[0], branches):
-        w = model.fusion.last_weights[branch][i].numpy()
+        w = fusion.last_weights[branch][i].numpy()[:, 1:]  # column 0 is the null key
         im = ax.imshow(w, cmap="viridis")
         keep = keep_map if branch == "map" else keep_agent
         ax.set_yticks(np.flatnonzero(keep))

@@ -28,12 +28,12 @@ ROWS = [{"name": "baseline", "label": "Baseline", "config": {}, "paper_row": "Sp
         {"name": "d_uncer", "label": "+D-Uncer", "config": {"d_uncer": True}, "paper_row": "+D-Uncer", "context": False}]
 
 
-def make_sweep(folder, l2_by_row, scenes=50, col_step=None):
+def make_sweep(folder, l2_by_row, scenes=50, col_step=None, rows=ROWS):
     """A sweep whose runs have per-step L2 constant over steps and scenes (so l2_* = the value) and
     no collisions unless col_step = {row: step index that collides in every scene}."""
     write_json(folder / "sweep.json", {"preset": "smoke", "seeds": [0, 1],
                                        "grid": {"name": "t", "title": "T", "paper": "tab4_nuscenes_ablation.csv",
-                                                "rows": ROWS}})
+                                                "rows": rows}})
     for row, values in l2_by_row.items():
         for seed, value in enumerate(values):
             run = folder / "runs" / f"{row}__seed{seed}"

@@ -53,7 +53,10 @@ def test_the_shipped_grids_load():
     assert [r.name for r in load_grid("nuscenes_ablation").rows] == ["baseline", "s_uncer", "d_uncer", "s_d_uncer", "full"]
     assert len(load_grid("factorial").rows) == 8
     main = load_grid("main")
-    assert main.baseline.name == "baseline" and [r.context for r in main.rows] == [True, True, False, False]
+    assert main.baseline.name == "baseline" and [r.context for r in main.rows] == [True] * 5 + [False] * 2
+    assert {"gt_perception", "sensor_perception", "sensor_perception_b"} <= {r.name for r in main.rows}
+    noise = load_grid("noise_sweep")
+    assert sorted({r.config.get("world", {}).get("noise_mult", 1.0) for r in noise.rows}) == [0, 0.5, 1, 2, 4]
 
 
 @pytest.mark.parametrize("text, message", [
@@ -123,8 +126,21 @@ class BadParameterRun(Run):
         return {**super().parameters(), "S_UNCER": "yes"}
 
 
+def _decoy_python3_kernel(folder: Path) -> Path:
+    """A "python3" kernelspec that is not this environment's (as a JUPYTER_PATH of JupyterHub or an
+    HPC module would put first): a kernel that dies at once."""
+    spec = folder / "kernels" / "python3"
+    spec.mkdir(parents=True)
+    (spec / "kernel.json").write_text(json.dumps({"argv": [sys.executable, "-c", "raise SystemExit(3)"],
+                                                  "display_name": "decoy", "language": "python"}))
+    return folder
+
+
 def test_a_failing_run_is_reported_while_the_others_finish(tmp_path, two_rows, shared_cache, monkeypatch, capsys):
+    """...and the runs use this interpreter's kernel even where a decoy "python3" kernelspec comes
+    first on JUPYTER_PATH."""
     monkeypatch.setenv("UNIUNCER_CACHE", str(shared_cache))
+    monkeypatch.setenv("JUPYTER_PATH", str(_decoy_python3_kernel(tmp_path / "decoy")))
     grid = load_grid(str(two_rows))
     out = tmp_path / "sweep"
     good, bad = plan_runs(grid, "smoke", [0], out)
@@ -158,3 +174,12 @@ def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path
     failures = run_sweep(grid, [run], tmp_path / "sweep", workers=1, sweep_info={"preset": "smoke", "seeds": [0]})
     assert "a cell after the run" in failures[0]["error"]
     assert not (run.folder / "metrics.json").exists() and not is_complete(run)
+
+
+def test_when_every_run_fails_the_cause_is_the_last_line(tmp_path, two_rows, monkeypatch, capsys):
+    failures = [{"run_id": f"{row}__seed0", "error": "ValueError: the cause", "notebook": str(tmp_path / "nb.ipynb")}
+                for row in ("baseline", "d_uncer")]
+    monkeypatch.setattr(cli, "run_sweep", lambda *args, **kwargs: failures)
+    assert cli.main(["run", str(two_rows), "--preset", "smoke", "--out", str(tmp_path / "sweep")]) == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "2 run(s) failed" in last and "baseline__seed0: ValueError: the cause" in last

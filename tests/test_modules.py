@@ -10,7 +10,8 @@ from uniuncer_mini.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.gate import UncertaintyGate
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.matching import match, vertex_cost
-from uniuncer_mini.model import DYNAMIC_CHANNELS, MiniSparseDrive, ModelConfig, box_vertices
+from uniuncer_mini.model import CURRENT_CHANNELS, DYNAMIC_CHANNELS, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices
+from uniuncer_mini.planner import dataset_perception
 from uniuncer_mini.train import planning_anchors, to_batch
 from uniuncer_mini.world import generate
 
@@ -41,15 +42,18 @@ def test_gate_shapes_range_and_bias():
 
 
 def _close_gate(model):
-    torch.nn.init.zeros_(model.gate.gate.weight)
-    torch.nn.init.constant_(model.gate.gate.bias, -1e4)   # sigmoid -> 0: the gate removes all history
+    torch.nn.init.zeros_(model.planner.gate.gate.weight)
+    torch.nn.init.constant_(model.planner.gate.gate.bias, -1e4)   # sigmoid -> 0: the gate removes all history
 
 
 def test_a_closed_temporal_gate_removes_history(scenes):
+    """The gate weighs the planner's temporal features; the frame t-3 reaches nothing else (t-1
+    and t-2 also enter perception, whose motion estimate is not gated, as in SparseDrive)."""
     model = _model(scenes, s_uncer=True, d_uncer=True, uncer_gate=True, gate_target="temporal")
     batch = to_batch(scenes, slice(0, 4))
     altered = dict(batch, raster=batch["raster"].clone())
-    past = [c for pair in DYNAMIC_CHANNELS[:-1] for c in pair]
+    past = list(DYNAMIC_CHANNELS[0])
+    assert not set(past) & set(CURRENT_CHANNELS)
     altered["raster"][:, past] = torch.rand_like(altered["raster"][:, past])
     with torch.no_grad():
         open_a, open_b = model(batch)["trajectories"], model(altered)["trajectories"]
@@ -77,7 +81,7 @@ def test_fusion_shapes_and_attention(fusion_input):
     out = fusion("map", q, mu, b)
     assert out.shape == q.shape
     weights = fusion.last_weights["map"]
-    assert weights.shape == (2, 7, 7) and torch.allclose(weights.sum(-1), torch.ones(2, 7))
+    assert weights.shape == (2, 7, 8) and torch.allclose(weights.sum(-1), torch.ones(2, 7))  # + the null key
     out_agent = fusion("agent", torch.randn(2, 3, 16), mu[:, :3, :5], b[:, :3, :5])
     assert out_agent.shape == (2, 3, 16)
     # the fused queries depend on the scales
@@ -94,11 +98,15 @@ def test_cross_attention_matches_torch_multihead_attention(record_weights):
         reference.out_proj.weight.copy_(ours.out.weight)
         reference.out_proj.bias.copy_(ours.out.bias)
     x, memory = torch.randn(3, 5, 16), torch.randn(3, 7, 16)
-    out, weights = ours(x, memory, record_weights)
-    expected, expected_weights = reference(x, memory, memory, need_weights=True)
-    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
-    if record_weights:
-        torch.testing.assert_close(weights, expected_weights, rtol=1e-5, atol=1e-6)
+    keep = torch.rand(3, 7) > 0.4
+    keep[:, 0] = True
+    for mask in (None, keep):
+        out, weights = ours(x, memory, mask, record_weights)
+        expected, expected_weights = reference(x, memory, memory, need_weights=True,
+                                               key_padding_mask=None if mask is None else ~mask)
+        torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+        if record_weights:
+            torch.testing.assert_close(weights, expected_weights, rtol=1e-5, atol=1e-6)
 
 
 def test_box_vertices_match_geometry():
@@ -129,12 +137,12 @@ def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
     model = _model(scenes, s_uncer=True, d_uncer=True, uncertainty_source="oracle")
     batch = to_batch(scenes, slice(0, 2))
     seen = {}
-    original = model.fusion.forward
+    original = model.planner.fusion.forward
 
-    def spy(branch, q, mu, b):
+    def spy(branch, q, mu, b, keep=None):
         seen[branch] = b
-        return original(branch, q, mu, b)
-    monkeypatch.setattr(model.fusion, "forward", spy)
+        return original(branch, q, mu, b, keep)
+    monkeypatch.setattr(model.planner.fusion, "forward", spy)
     with torch.no_grad():
         out = model(batch)
     for i, (q, g, rev) in enumerate(out["agent_matches"]):
@@ -145,3 +153,45 @@ def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
         torch.testing.assert_close(seen["map"][i, q], true)
     with pytest.raises(ValueError, match="oracle"):
         model({"raster": batch["raster"], "ego_status": batch["ego_status"]})
+
+
+def test_fusion_ignores_elements_outside_the_keep_mask_and_survives_an_empty_branch():
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("agent",))
+    q, mu, b = torch.randn(2, 4, 16), torch.randn(2, 4, 5, 2), torch.rand(2, 4, 5, 2) + 0.1
+    keep = torch.tensor([[True, True, False, False], [False] * 4])
+    changed = b.clone()
+    changed[~keep] = 7.0                                  # what is not kept must not matter
+    out = fusion("agent", q, mu, b, keep)
+    torch.testing.assert_close(out, fusion("agent", q, mu, changed, keep))
+    assert torch.isfinite(out).all()                       # the second scene has no key but the null one
+
+
+def test_instrument_perception_without_noise_is_the_ground_truth():
+    """At noise_mult 0 the sensor renders the truth: the sensor instrument sees exactly the
+    ground-truth instrument's inputs, and the planner gives the same plans."""
+    data = generate(WorldConfig(noise_mult=0.0), 12, seed=2, progress=False)
+    batch = to_batch(data, slice(0, 4))
+    gt, sensor = dataset_perception(batch, "ground_truth"), dataset_perception(batch, "sensor")
+    for key in gt:
+        torch.testing.assert_close(gt[key], sensor[key])
+    anchors = planning_anchors(data, 6, 0)
+    torch.manual_seed(0)
+    model = InstrumentPlanner(ModelConfig(perception="ground_truth"), anchors).eval()
+    torch.manual_seed(0)
+    twin = InstrumentPlanner(ModelConfig(perception="sensor"), anchors).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch)["trajectories"], twin(batch)["trajectories"])
+    assert not torch.equal(batch["raster"], torch.zeros_like(batch["raster"]))  # (the raster is there, unread)
+
+
+def test_the_planner_ignores_padding_slots(scenes):
+    """Padding agents and map elements are masked out: what they hold does not change the plan."""
+    torch.manual_seed(0)
+    model = InstrumentPlanner(ModelConfig(perception="ground_truth"), planning_anchors(scenes, 6, 0)).eval()
+    batch = to_batch(scenes, slice(0, 3))
+    altered = dict(batch, agent_vertices=batch["agent_vertices"].clone(), map_points=batch["map_points"].clone())
+    altered["agent_vertices"][batch["agent_class"] < 0] = 99.0
+    altered["map_points"][batch["map_class"] < 0] = -99.0
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])

@@ -77,3 +77,27 @@ def test_committed_reference_notebooks_have_no_outputs():
     for path in sorted((NOTEBOOKS.parent / "results" / "reference").glob("*/runs/*/notebook.ipynb")):
         nb = nbformat.read(path, as_version=4)
         assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code"), path
+
+
+def test_a_jupytext_round_trip_leaves_every_notebook_byte_identical():
+    """What JupyterLab's jupytext contents manager does on a save: read, write. The committed
+    headers carry their metadata filter, so no version stamp is added and nothing changes."""
+    for path in sorted(NOTEBOOKS.glob("*.py")):
+        assert jupytext.writes(jupytext.read(path), fmt="py:percent") == path.read_text(), path.name
+        header = path.read_text().split("# ---", 2)[1]
+        assert "jupytext_version" not in header and "display_name: Python 3 (ipykernel)" in header, path.name
+
+
+def test_the_environment_opens_notebooks_as_notebooks():
+    """The JupyterLab settings override the Makefile installs: .py files open as notebooks."""
+    import json
+    import sys
+    ours = json.loads((NOTEBOOKS.parent / "jupyter" / "overrides.json").read_text())
+    viewers = ours["@jupyterlab/docmanager-extension:plugin"]["defaultViewers"]
+    assert viewers["python"] == "Jupytext Notebook"
+    installed = Path(sys.prefix) / "share" / "jupyter" / "lab" / "settings" / "overrides.json"
+    if sys.prefix != sys.base_prefix and (Path(sys.prefix).parent / "Makefile").exists():  # the project's .venv
+        assert json.loads(installed.read_text()) == ours
+    makefile = (NOTEBOOKS.parent / "Makefile").read_text()
+    assert "jupyter/overrides.json" in makefile and "\nlab:" in makefile
+    assert ".ipynb_checkpoints/" in (NOTEBOOKS.parent / ".gitignore").read_text().splitlines()

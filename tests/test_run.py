@@ -2,6 +2,7 @@
 import json
 import math
 
+import pandas as pd
 import pytest
 
 from uniuncer_mini import losses, run
@@ -32,11 +33,13 @@ def test_full_run_writes_a_complete_folder(full_run):
     assert stored["test_scenes"] == 24
 
 
-def test_smoke_loss_decreases(full_run):
-    rows = (full_run[2] / "log.csv").read_text().splitlines()
-    header, first, last = rows[0].split(","), rows[1].split(","), rows[-1].split(",")
-    loss = header.index("loss")
-    assert len(rows) == 1 + 4 and float(last[loss]) < 0.8 * float(first[loss])
+def test_smoke_loss_decreases_and_both_stages_are_logged(full_run):
+    log = pd.read_csv(full_run[2] / "log.csv")
+    assert list(log["stage"]) == [1, 1, 1, 1, 2]                # 4 joint epochs, then the planner alone
+    joint = log[log["stage"] == 1]
+    assert joint["loss"].iloc[-1] < 0.8 * joint["loss"].iloc[0]
+    assert log.loc[log["stage"] == 2, "map_reg"].isna().all()   # the planner stage has planning terms only
+    assert log.loc[log["stage"] == 2, "plan_reg"].notna().all()
 
 
 def test_same_config_same_metrics(full_run, tmp_path):

@@ -79,3 +79,34 @@ def test_command_line_tables_and_compare(tmp_path, capsys):
     assert main(["compare", str(tmp_path / "a"), "paper"]) == 0
     assert "+D-Uncer" in capsys.readouterr().out and (tmp_path / "a" / "tables" / "compare_paper.md").exists()
     assert main(["grids"]) == 0 and "nuscenes_ablation" in capsys.readouterr().out
+
+
+def test_a_comparison_of_sweeps_set_up_differently_says_so_first(tmp_path):
+    make_sweep(tmp_path / "a", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]}, scenes=50)
+    make_sweep(tmp_path / "b", {"baseline": [1.1, 1.0], "d_uncer": [0.9, 0.9]}, scenes=40)
+    text = tables.compare(tmp_path / "a", tmp_path / "b")
+    header = text.split("|")[0]
+    assert "set up differently" in header and "test scenes: [50] in A, [40] in B" in header
+    assert "within* each sweep" in header
+    make_sweep(tmp_path / "c", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]}, scenes=50)
+    assert "same preset, seeds, test scenes and threads" in tables.compare(tmp_path / "a", tmp_path / "c")
+
+
+def test_the_ladder_places_every_row_between_ego_status_and_ground_truth(tmp_path):
+    rows = [{"name": "ego_mlp", "label": "Ego MLP", "config": {"planner": "ego_mlp"}, "context": True},
+            {"name": "sensor_perception", "label": "Sensor", "config": {}, "context": True},
+            {"name": "sensor_perception_b", "label": "Sensor + b", "config": {}, "context": True,
+             "versus": "sensor_perception"},
+            {"name": "gt_perception", "label": "Ground truth", "config": {}, "context": True},
+            {"name": "baseline", "label": "Baseline", "config": {}, "context": False}]
+    make_sweep(tmp_path, {"ego_mlp": [1.0, 1.0], "sensor_perception": [0.8, 0.8], "sensor_perception_b": [0.7, 0.7],
+                          "gt_perception": [0.6, 0.6], "baseline": [0.9, 0.7]}, rows=rows)
+    written = tables.compile_tables(tmp_path)
+    ladder = written["ladder"]["numeric"]
+    assert ladder.loc["Baseline", "l2_avg_gap_recovered"] == pytest.approx(50.0)      # (1.0 - 0.8) / (1.0 - 0.6)
+    assert ladder.loc["Ground truth", "l2_avg_gap_recovered"] == pytest.approx(100.0)
+    assert ladder.loc["Baseline", "d_l2_avg_vs_ego_mlp"] == pytest.approx(-20.0)
+    pairs = written["pairs"]["numeric"]
+    assert pairs.loc["Sensor + b", "versus"] == "sensor_perception"
+    assert pairs.loc["Sensor + b", "d_l2_avg"] == pytest.approx(100 * (0.7 - 0.8) / 0.8)
+    assert (tmp_path / "tables" / "ladder.md").exists()

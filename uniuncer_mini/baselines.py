@@ -52,16 +52,15 @@ def world_statistics(data: dict) -> dict:
 class EgoMLP(torch.nn.Module):
     """The AD-MLP idea: plan from the ego-status history alone (no perception), one trajectory per
     command; scored by the same metric code as the model."""
+    perceives = False
 
     def __init__(self, hidden: int = 128, history: int = 4, features: int = 8):
         super().__init__()
-        self.net = torch.nn.Sequential(torch.nn.Linear(history * features, hidden), torch.nn.ReLU(),
-                                       torch.nn.Linear(hidden, hidden), torch.nn.ReLU(),
-                                       torch.nn.Linear(hidden, len(COMMANDS) * N_FUT * 2))
+        self.planner = EgoStatusPlanner(hidden, history, features)
 
     def forward(self, batch: dict) -> dict:
-        traj = self.net(batch["ego_status"].flatten(1)).unflatten(-1, (len(COMMANDS), 1, N_FUT, 2))
-        return {"trajectories": traj, "mode_logits": torch.zeros(traj.shape[:3])}
+        inputs = {"ego_status": batch["ego_status"]}
+        return {**self.planner(**inputs), "planner_inputs": inputs}
 
     @staticmethod
     def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
@@ -70,3 +69,17 @@ class EgoMLP(torch.nn.Module):
     def loss_terms(self, out: dict, batch: dict) -> dict:
         plan = self.select_plan(out, batch["command"])
         return {"plan_reg": (plan - batch["ego_future"][..., :2]).abs().mean()}
+
+    planning_loss = loss_terms
+
+
+class EgoStatusPlanner(torch.nn.Module):
+    def __init__(self, hidden: int, history: int, features: int):
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(history * features, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, len(COMMANDS) * N_FUT * 2))
+
+    def forward(self, ego_status: torch.Tensor) -> dict:
+        traj = self.net(ego_status.flatten(1)).unflatten(-1, (len(COMMANDS), 1, N_FUT, 2))
+        return {"trajectories": traj, "mode_logits": torch.zeros(traj.shape[:3])}

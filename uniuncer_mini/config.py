@@ -28,13 +28,15 @@ class WorldConfig:
     max_static_obstacles: int = 3    # parked obstacles beside the road, 0..this many per scene
     lane_change_rate: float = 0.15   # probability that an agent changes lane during the scene
     # --- sensor (aleatoric noise; the Laplace scale of every rendered vertex is stored) ----------
+    noise_mult: float = 1.0          # multiplies every Laplace scale b (0: the sensor renders the truth)
     noise_base: float = 0.12         # Laplace scale (m) of a vertex at the ego, fully visible
     noise_range_gain: float = 0.04   # scale grows by this fraction per metre of range
     radial_anisotropy: float = 0.5   # extra scale along the viewing ray (range error > bearing error)
     occlusion: bool = True           # ray-cast occlusion from the ego; occluded vertices get noisier
     occlusion_noise_gain: float = 2.0  # scale multiplier is 1 + this at full occlusion
     hidden_side_gain: float = 1.5    # scale multiplier is 1 + this for vehicle corners on sides facing away
-    worn_paint: float = 0.15         # share of lane-divider and crossing vertices that return no evidence
+    worn_paint: float = 0.15         # share of lane-divider and crossing vertices on worn paint (faint evidence)
+    worn_noise_gain: float = 2.0     # scale multiplier is 1 + this on worn paint
     # --- stage2 ("hard") split: renderer-like artefacts -------------------------------------------
     stage2_noise_mult: float = 2.0   # all scales multiplied by this in stage2
     artefact_rate: float = 0.3       # per agent: probability of a smeared or duplicated rendering in stage2
@@ -75,7 +77,7 @@ class WorldConfig:
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-DATASET_FORMAT = 1  # bump when the generator changes what a given config and seed produce
+DATASET_FORMAT = 3  # bump when the generator changes what a given config and seed produce
 
 
 def _is_number(v) -> bool:

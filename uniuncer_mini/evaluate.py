@@ -11,23 +11,25 @@ from . import laplace
 from .baselines import constant_velocity
 from .matching import gather_matched
 from .metrics import detection_quality, per_scene_planning, planning_metrics
-from .model import AGENT_CLASSES, MAP_CLASSES, MiniSparseDrive
+from .planner import AGENT_CLASSES, MAP_CLASSES
 from .train import predict_plans, to_batch
 
 
 @torch.no_grad()
-def model_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64) -> dict:
+def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
     """One pass over the scenes: the plans (N, 6, 2) for the expert's command and, per branch,
     detections per scene (for precision / recall) and the matched (mu, b, true vertex, true
     scale) of every vertex (for the uncertainty scores)."""
     model.eval()
     out = {br: {"pred": [], "keep": [], "gt": [], "mu": [], "b": [], "y": [], "scale": []} for br in ("map", "agent")}
-    out["plan"] = []
+    out["plan"], out["velocity_error"] = [], []
     k = model.agent_vertex_count
     for start in range(0, len(data["raster"]), batch_size):
         batch = to_batch(data, slice(start, start + batch_size))
         o = model(batch)
         out["plan"].append(model.select_plan(o, batch["command"]).numpy())
+        b_i, q_i, g_i, _ = gather_matched(o["agent_matches"])
+        out["velocity_error"].append((o["agent_velocity"][b_i, q_i] - batch["agent_velocity"][b_i, g_i]).norm(dim=-1).numpy())
         for br, n_cls, verts, gt_verts in (("map", MAP_CLASSES, "map_mu", "map_points"),
                                            ("agent", AGENT_CLASSES, "agent_vertices", "agent_vertices")):
             keep = o[f"{br}_logits"].argmax(-1) < n_cls
@@ -49,7 +51,8 @@ def model_outputs(model: MiniSparseDrive, data: dict, batch_size: int = 64) -> d
 
 
 def perception_metrics(outputs: dict) -> dict:
-    metrics = {}
+    errors = np.concatenate(outputs["velocity_error"])
+    metrics = {"agent_velocity_error": float(errors.mean()) if len(errors) else float("nan")}  # m/s, matched agents
     for br, symmetric in (("map", True), ("agent", False)):
         o = outputs[br]
         q = detection_quality(o["pred"], o["keep"], o["gt"], symmetric)
@@ -66,10 +69,10 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
     """Parameters (millions) and frames per second at batch 1 (median latency over `repeats`)."""
     model.eval()
     params = sum(p.numel() for p in model.parameters())
-    if isinstance(model, MiniSparseDrive) and model.cfg.uncertainty_source == "predicted":
+    if getattr(model, "perceives", False) and model.cfg.uncertainty_source == "predicted":
         batch = {k: v for k, v in to_batch(data, slice(0, 1)).items() if k in ("raster", "ego_status")}
     else:
-        batch = to_batch(data, slice(0, 1))  # oracle uncertainty needs the ground truth to match
+        batch = to_batch(data, slice(0, 1))  # oracle uncertainty and instruments read the dataset
     model(batch)
     times = []
     for _ in range(repeats):
@@ -81,7 +84,7 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
 
 def evaluate(model, data: dict) -> tuple[dict, dict]:
     """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity."""
-    outputs = model_outputs(model, data) if isinstance(model, MiniSparseDrive) else None
+    outputs = model_outputs(model, data) if getattr(model, "perceives", False) else None
     if outputs is not None:
         plans = outputs["plan"]
     else:

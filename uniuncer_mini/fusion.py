@@ -7,6 +7,8 @@ feature. The queries of
 each branch then attend to their branch's features with their own multi-head cross-attention,
 Q^uncer = Attention(Q, E^u, E^u), and Q^uncer replaces Q downstream. As in the mmcv attention
 blocks SparseDrive uses, the attention output is added to its input (residual) and normalised.
+Elements outside the keep mask (padding, "no object") are no keys; a zero "null" key is always
+there, so a scene with nothing in a branch attends to nothing.
 """
 from __future__ import annotations
 
@@ -36,13 +38,18 @@ class UncertaintyFusion(nn.Module):
 
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
-        parts = [torch.log(b)] if self.fusion_input == "scale" else [mu / POSITION_UNIT, torch.log(b)]
+        log_b = torch.log(b.clamp_min(1e-6))  # a noiseless world (noise_mult 0) has b = 0
+        parts = [log_b] if self.fusion_input == "scale" else [mu / POSITION_UNIT, log_b]
         return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1))).amax(dim=-2))
 
-    def forward(self, branch: str, queries: torch.Tensor, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """queries (B, N, d) of one branch ("map" or "agent") -> uncertainty-aware queries (B, N, d)."""
+    def forward(self, branch: str, queries: torch.Tensor, mu: torch.Tensor, b: torch.Tensor,
+                keep: torch.Tensor | None = None) -> torch.Tensor:
+        """queries (B, N, d) of one branch ("map" or "agent"), keep (B, N) the elements that are
+        keys (default all) -> uncertainty-aware queries (B, N, d)."""
         features = self.encode(mu, b)
-        fused, weights = self.attention[branch](queries, features, self.record_weights)
+        features = torch.cat([features.new_zeros(len(features), 1, features.shape[-1]), features], 1)
+        keep = torch.ones(features.shape[:2], dtype=torch.bool, device=features.device) if keep is None else F.pad(keep, (1, 0), value=True)
+        fused, weights = self.attention[branch](queries, features, keep, self.record_weights)
         if weights is not None:
             self.last_weights[branch] = weights
         return self.norm[branch](queries + fused)
@@ -60,15 +67,18 @@ class CrossAttention(nn.Module):
         self.key_value = nn.Linear(d, 2 * d)
         self.out = nn.Linear(d, d)
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, record_weights: bool = False):
-        """x (B, N, d) attends to memory (B, M, d) -> (B, N, d), and the (B, N, M) head-averaged
-        weights when record_weights."""
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, keep: torch.Tensor | None = None,
+                record_weights: bool = False):
+        """x (B, N, d) attends to memory (B, M, d), where keep (B, M) is True (default: all) ->
+        (B, N, d), and the (B, N, M) head-averaged weights when record_weights."""
         q = self.query(x).unflatten(-1, (self.heads, -1)).transpose(1, 2)              # (B, h, N, d/h)
         k, v = self.key_value(memory).unflatten(-1, (2, self.heads, -1)).permute(2, 0, 3, 1, 4)
+        mask = None if keep is None else keep[:, None, None, :]
         if record_weights:
-            weights = torch.softmax(q @ k.transpose(-1, -2) / q.shape[-1] ** 0.5, dim=-1)
+            logits = q @ k.transpose(-1, -2) / q.shape[-1] ** 0.5
+            weights = torch.softmax(logits if mask is None else logits.masked_fill(~mask, float("-inf")), dim=-1)
             attended = weights @ v
             weights = weights.mean(1)
         else:
-            attended, weights = F.scaled_dot_product_attention(q, k, v), None
+            attended, weights = F.scaled_dot_product_attention(q, k, v, attn_mask=mask), None
         return self.out(attended.transpose(1, 2).flatten(2)), weights

@@ -25,9 +25,13 @@ class UncertaintyGate(nn.Module):
         self.gate = nn.Linear(d, steps if target == "temporal" else features * steps)  # f_gate^(t) or f_gate^(e)
         nn.init.constant_(self.gate.bias, bias_init)  # the official code starts at 1.0 (gate ~0.73)
 
-    def forward(self, queries: torch.Tensor) -> torch.Tensor:
-        """queries (B, N, d) -> gate (B, T) for "temporal", (B, T, L) for "ego" (history-major, like ego_status)."""
-        alpha = torch.softmax(self.attn(queries), dim=1)  # (B, N, 1)
+    def forward(self, queries: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
+        """queries (B, N, d), pooled over those where keep (B, N) is True (default all; a scene
+        with none pools to 0) -> gate (B, T) for "temporal", (B, T, L) for "ego" (history-major)."""
+        logits = self.attn(queries)
+        if keep is not None:
+            logits = logits.masked_fill(~keep[..., None], float("-inf"))
+        alpha = torch.nan_to_num(torch.softmax(logits, dim=1))  # (B, N, 1); all masked -> 0
         context = (alpha * queries).sum(dim=1)
         g = torch.sigmoid(self.gate(context))
         return g if self.target == "temporal" else g.unflatten(-1, (self.steps, self.features))

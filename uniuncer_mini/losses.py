@@ -5,7 +5,8 @@ scale), so a baseline row and a row with a module differ only by that module:
   static:  baseline 1.0 x L1(vertices);               s_uncer: 0 x L1 + 1.0 x NLL(vertices)
   dynamic: baseline 0.25 x L1(box) + 0.6 x L1(vertices); d_uncer: 0.25 x L1(box) + 0.6 x NLL(vertices)
 Classification is cross-entropy with a down-weighted "no object" class (DETR); planning is
-winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode classification.
+winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode classification;
+the velocity head is L1 in units of 10 m/s (the same in every row).
 """
 from __future__ import annotations
 
@@ -14,12 +15,12 @@ import torch.nn.functional as F
 
 from .laplace import nll
 from .matching import gather_matched
-from .model import AGENT_CLASSES, MAP_CLASSES
+from .planner import AGENT_CLASSES, MAP_CLASSES, VELOCITY_UNIT
 
 NO_OBJECT_WEIGHT = 0.1
 OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
 WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
-           "plan_reg": 1.0, "plan_cls": 1.0}
+           "agent_vel": 0.5, "plan_reg": 1.0, "plan_cls": 1.0}
 
 
 class NonFiniteLoss(RuntimeError):
@@ -72,13 +73,21 @@ def losses(model, out: dict, batch: dict) -> dict:
     k = model.agent_vertex_count
     agent_b = out["agent_b"][b_i, q_i] if out["agent_b"] is not None else None
     terms["agent_reg"] = _vertex_term(out["agent_vertices"][b_i, q_i][:, -k:], agent_b, target[:, -k:])
+    velocity = out["agent_velocity"][b_i, q_i]
+    terms["agent_vel"] = ((velocity - batch["agent_velocity"][b_i, g_i]).abs().mean() / VELOCITY_UNIT if len(b_i)
+                          else velocity.sum() * 0.0)
+    return {name: WEIGHTS[name] * value for name, value in terms.items()} | planning_terms(model.anchors, out, batch)
 
+
+def planning_terms(anchors: torch.Tensor, out: dict, batch: dict) -> dict:
+    """Winner-takes-all L1 on the mode of the expert's command nearest the expert, and mode
+    classification: the whole loss of a planner without perception heads."""
     command = batch["command"].long()
-    best = planning_target_mode(out, model.anchors, command, batch["ego_future"])
+    best = planning_target_mode(out, anchors, command, batch["ego_future"])
     i = torch.arange(len(command))
     chosen = out["trajectories"][i, command, best]
-    terms["plan_reg"] = (chosen - batch["ego_future"][..., :2]).abs().mean()
-    terms["plan_cls"] = F.cross_entropy(out["mode_logits"][i, command], best)
+    terms = {"plan_reg": (chosen - batch["ego_future"][..., :2]).abs().mean(),
+             "plan_cls": F.cross_entropy(out["mode_logits"][i, command], best)}
     return {name: WEIGHTS[name] * value for name, value in terms.items()}
 
 

@@ -1,16 +1,21 @@
-"""mini SparseDrive with the three UniUncer modules, each behind its own flag.
+"""mini SparseDrive with the three UniUncer modules, each behind its own flag, and the instrument
+planner that reads its perception straight from the dataset.
 
-    raster (current frame) -> BEV encoder -> 64 tokens (8 x 8), and a 16 x 16 grid of agent proposals
-        -> map decoder   -> map queries   -> class + LaplaceHead (20 vertices)        [s_uncer: b, fusion]
-        -> agent decoder -> agent queries -> class + LaplaceHead (box -> 4 corners + centre) [d_uncer: b, fusion]
+    raster (current frame + vehicles / vulnerable at t-1, t-2) -> BEV encoder -> 64 tokens (8 x 8),
+        and a 16 x 16 grid of agent proposals
+        -> map decoder   -> map queries   -> class + LaplaceHead (20 vertices)                  [s_uncer: b]
+        -> agent decoder -> agent queries -> class + LaplaceHead (box -> 4 corners + centre)   [d_uncer: b]
+                                             + velocity head
     raster (t-3..t, dynamic channels) -> temporal encoder -> temporal features (16 tokens x 4 steps)
-    uncertainty-aware queries -> gate [uncer_gate] -> gated temporal features (or ego-status history)
-    ego query (ego-status history) attends to agent + map queries and temporal features
-        -> 3 commands x K modes x 6 waypoints + mode scores, on a constant-velocity prior
+    perception (vertices, class probabilities, velocities, b, queries) -> planner.Planner:
+        tokens -> fusion [s_uncer, d_uncer] -> gate [uncer_gate] -> ego query -> 3 commands x K modes
 
 The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`, the gate
-`gate.UncertaintyGate`; with all three flags off this is the deterministic baseline, otherwise
-the same network.
+`gate.UncertaintyGate`, the planner `planner.Planner`; with all three flags off this is the
+deterministic baseline, otherwise the same network. Every planner (MiniSparseDrive,
+InstrumentPlanner, baselines.EgoMLP) answers forward(batch) -> out (with out["planner_inputs"]),
+select_plan(out, command), loss_terms(out, batch), and has a `planner` module with its
+planning_loss(out, batch), so training and evaluation never ask which one it is.
 """
 from __future__ import annotations
 
@@ -19,22 +24,18 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .fusion import UncertaintyFusion
-from .gate import UncertaintyGate
-from .baselines import constant_velocity
 from .laplace import LaplaceHead
+from .losses import losses, planning_terms
 from .matching import gather_matched, match
-from .observe import N_FUT, N_HIST
+from .observe import N_HIST
+from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
+                      dataset_perception, decoder, select_plan)
 
-MAP_CLASSES, AGENT_CLASSES = 3, 5
-N_MAP_POINTS, N_BOX_VERTICES = 20, 5
-STATUS_FEATURES = 8
-CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11]              # map channels + vehicles_t0 + vulnerable_t0
+CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9]  # map channels, vehicles + vulnerable at t0, t-1, t-2
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
-STATUS_UNIT = torch.tensor([1, 1, 1, 1, 10.0, 10.0, 3.0, 3.0])  # ego status inputs / this: velocities, accelerations ~1
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class ModelConfig:
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
     planner_layers: int = 3            # layers of the planner's ego-query decoder
+    perception: str = "learned"        # "learned" (BEV decoders), or instruments: "ground_truth", "sensor" (dataset)
     map_queries: int = 24              # map element queries
     agent_queries: int = 20            # agent queries
     modes: int = 6                     # planning modes K per command
@@ -70,21 +72,25 @@ def box_vertices(box: torch.Tensor) -> torch.Tensor:
     return torch.cat([corners, torch.stack([x, y], -1)[..., None, :]], -2)
 
 
-def _decoder(cfg: ModelConfig, layers: int) -> nn.TransformerDecoder:
-    layer = nn.TransformerDecoderLayer(cfg.d_model, cfg.heads, 2 * cfg.d_model, dropout=0.0, batch_first=True)
-    return nn.TransformerDecoder(layer, layers)
+def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool) -> Planner:
+    branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
+    return Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
+                   cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
 
 
 class BEVEncoder(nn.Module):
     """Strided CNN: (B, C, 64, 64) -> coarse tokens (B, grid^2, d) with learned positions, and the
-    feature map one stride finer (B, widths[-1], 2 grid, 2 grid)."""
+    feature map one stride finer (B, widths[-1], 2 grid, 2 grid); `refine` 3 x 3 layers at that
+    stride widen what a fine cell sees (an agent's motion over the stacked frames)."""
 
-    def __init__(self, in_channels: int, d: int, widths: tuple, grid: int):
+    def __init__(self, in_channels: int, d: int, widths: tuple, grid: int, refine: int = 0):
         super().__init__()
         layers, c = [], in_channels
         for w in widths:
             layers += [nn.Conv2d(c, w, 3, stride=2, padding=1), nn.ReLU()]
             c = w
+        for _ in range(refine):
+            layers += [nn.Conv2d(c, c, 3, padding=1), nn.ReLU()]
         self.cnn = nn.Sequential(*layers)
         self.head = nn.Conv2d(c, d, 3, stride=2, padding=1)
         self.grid = grid
@@ -133,40 +139,31 @@ class AgentProposals(nn.Module):
 
 
 class MiniSparseDrive(nn.Module):
+    perceives = True  # has perception heads (evaluate scores them)
+
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
-        """anchors: (3 commands, K, 6, 2) planning anchors: k-means of how training experts depart
-        from constant velocity (train.planning_anchors). A mode's trajectory is the constant-velocity
-        extrapolation of the ego status the planner sees, plus its anchor, plus a predicted offset."""
+        """anchors: (3 commands, K, 6, 2) planning anchors (planner.Planner)."""
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
-        self.encoder = BEVEncoder(len(CURRENT_CHANNELS), d, (48, 96), grid=8)
+        self.encoder = BEVEncoder(len(CURRENT_CHANNELS), d, (48, 96), grid=8, refine=1)
         self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4)
-        self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02)
         # perception: queries -> decoders -> class and Laplace heads
         self.map_query = nn.Parameter(torch.randn(cfg.map_queries, d) * 0.02)
         self.agent_proposals = AgentProposals(96, d, 16, cfg.agent_queries)
-        self.map_decoder = _decoder(cfg, cfg.decoder_layers)
-        self.agent_decoder = _decoder(cfg, cfg.decoder_layers)
+        self.map_decoder = decoder(d, cfg.heads, cfg.decoder_layers)
+        self.agent_decoder = decoder(d, cfg.heads, cfg.decoder_layers)
         self.map_class = nn.Linear(d, MAP_CLASSES + 1)
         self.agent_class = nn.Linear(d, AGENT_CLASSES + 1)
         self.agent_vertex_count = N_BOX_VERTICES if cfg.dynamic_vertices == "corners_centre" else 1
         self.map_head = LaplaceHead(d, N_MAP_POINTS * 2, N_MAP_POINTS, cfg.s_uncer, cfg.scale_activation, 5.0)
         self.agent_head = LaplaceHead(d, 6, self.agent_vertex_count, cfg.d_uncer, cfg.scale_activation, 10.0)
-        # the UniUncer modules
-        branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
-        self.fusion = UncertaintyFusion(d, branches, cfg.heads, cfg.fusion_input) if branches else None
-        self.gate = (UncertaintyGate(d, N_HIST, cfg.gate_target, STATUS_FEATURES, cfg.gate_bias)
-                     if cfg.uncer_gate else None)
-        # planner
-        self.map_position = nn.Linear(N_MAP_POINTS * 2, d)
-        self.agent_position = nn.Linear(N_BOX_VERTICES * 2, d)
-        self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
-        self.ego_status = nn.Sequential(nn.Linear(N_HIST * STATUS_FEATURES, d), nn.ReLU(), nn.Linear(d, d))
-        self.planner = _decoder(cfg, cfg.planner_layers)
-        self.register_buffer("anchors", anchors.float().clone())
-        self.anchor_embedding = nn.Sequential(nn.Linear(N_FUT * 2, d), nn.ReLU(), nn.Linear(d, d))
-        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, N_FUT * 2 + 1))
+        self.agent_velocity = nn.Linear(d, 2)
+        self.planner = make_planner(cfg, anchors, temporal=True)
+
+    @property
+    def anchors(self) -> torch.Tensor:
+        return self.planner.anchors
 
     # --- perception -----------------------------------------------------------------------------
     def _perceive(self, raster):
@@ -185,7 +182,7 @@ class MiniSparseDrive(nn.Module):
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
-                "objectness": objectness}
+                "agent_velocity": self.agent_velocity(agent_q) * VELOCITY_UNIT, "objectness": objectness}
 
     def _temporal(self, raster):
         B = len(raster)
@@ -193,21 +190,20 @@ class MiniSparseDrive(nn.Module):
         feats = self.temporal_encoder(frames)[0].unflatten(0, (B, N_HIST))  # (B, T, N_tq, d)
         return feats.transpose(1, 2)                                     # (B, N_tq, T, d)
 
-    def _fuse(self, out, batch):
-        """Uncertainty fusion; with uncertainty_source="oracle" the matched queries carry the world's
-        true scale of their ground-truth element instead of the predicted b."""
-        map_q, agent_q = out["map_query"], out["agent_query"]
+    def perception(self, out: dict, batch: dict) -> dict:
+        """What the planner reads (planner module docstring); with uncertainty_source="oracle" the
+        matched elements carry the world's true scale of their ground-truth element, not the predicted b."""
+        p = {"map_points": out["map_mu"], "map_prob": out["map_logits"].softmax(-1).detach(),
+             "agent_vertices": out["agent_vertices"], "agent_prob": out["agent_logits"].softmax(-1).detach(),
+             "agent_velocity": out["agent_velocity"], "map_query": out["map_query"], "agent_query": out["agent_query"]}
         oracle = self.cfg.uncertainty_source == "oracle"
         if self.cfg.s_uncer:
-            b = self._oracle_scale(out["map_b"], out["map_matches"], batch["map_scale"]) if oracle else out["map_b"]
-            map_q = self.fusion("map", map_q, out["map_mu"], b)
+            p["map_b"] = self._oracle_scale(out["map_b"], out["map_matches"], batch["map_scale"]) if oracle else out["map_b"]
         if self.cfg.d_uncer:
             k = self.agent_vertex_count
-            mu = out["agent_vertices"][..., -k:, :]  # all 5 vertices, or the centre only
-            b = (self._oracle_scale(out["agent_b"], out["agent_matches"], batch["agent_scale"][..., -k:, :])
-                 if oracle else out["agent_b"])
-            agent_q = self.fusion("agent", agent_q, mu, b)
-        return map_q, agent_q
+            p["agent_b"] = (self._oracle_scale(out["agent_b"], out["agent_matches"], batch["agent_scale"][..., -k:, :])
+                            if oracle else out["agent_b"])
+        return p
 
     @staticmethod
     def _oracle_scale(b, matches, true_scale):
@@ -215,31 +211,6 @@ class MiniSparseDrive(nn.Module):
         b = b.clone()
         b[b_i, q_i] = scale.to(b)
         return b
-
-    # --- planning -------------------------------------------------------------------------------
-    def _plan(self, out, map_q, agent_q, temporal, ego_status):
-        B, d = len(map_q), self.cfg.d_model
-        gate = None
-        if self.gate is not None:
-            gate = self.gate(torch.cat([map_q, agent_q], 1))
-            if self.cfg.gate_target == "temporal":
-                temporal = UncertaintyGate.apply(gate, temporal)
-            else:
-                ego_status = UncertaintyGate.apply(gate, ego_status)
-        temporal = (temporal + self.time_embedding[None, None]).flatten(1, 2)
-        map_tokens = map_q + self.map_position(out["map_mu"].detach().flatten(-2) / 10.0)
-        agent_tokens = agent_q + self.agent_position(out["agent_vertices"].detach().flatten(-2) / 10.0)
-        memory = torch.cat([agent_tokens, map_tokens, temporal], 1)
-        status = self.ego_status((ego_status / STATUS_UNIT).flatten(1))
-        ego = self.planner(self.ego_query.expand(B, -1, -1) + status[:, None], memory)[:, 0]  # (B, d)
-        anchors = self.anchors                                           # (3, K, 6, 2)
-        # the status embedding also goes straight to the modes: kinematics should not have to
-        # survive three normalised attention layers
-        modes = (ego + status)[:, None, None] + self.anchor_embedding(anchors.flatten(-2) / 10.0)[None]
-        head = self.mode_head(modes)                                     # (B, 3, K, 13)
-        prior = constant_velocity(ego_status)                            # (B, 6, 2), from the (gated) status
-        trajectories = prior[:, None, None] + anchors[None] + head[..., :-1].unflatten(-1, (N_FUT, 2))
-        return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
 
     def forward(self, batch: dict) -> dict:
         """batch: raster (B, 12, H, W) in [0, 1], ego_status (B, 4, 8); with ground truth
@@ -252,13 +223,43 @@ class MiniSparseDrive(nn.Module):
                                          batch["agent_vertices"], False)
         elif self.cfg.uncertainty_source == "oracle":
             raise ValueError("oracle uncertainty needs the ground truth in the batch")
-        map_q, agent_q = self._fuse(out, batch)
-        out.update(self._plan(out, map_q, agent_q, self._temporal(batch["raster"]), batch["ego_status"]))
+        inputs = {"perception": self.perception(out, batch), "ego_status": batch["ego_status"],
+                  "temporal": self._temporal(batch["raster"])}
+        out.update(self.planner(**inputs), planner_inputs=inputs)
         return out
 
-    @staticmethod
-    def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
-        """(B, 6, 2): the highest-scoring mode among those of the given command."""
-        i = torch.arange(len(command))
-        traj, logits = out["trajectories"][i, command.long()], out["mode_logits"][i, command.long()]
-        return traj[i, logits.argmax(-1)]
+    select_plan = staticmethod(select_plan)
+
+    def loss_terms(self, out: dict, batch: dict) -> dict:
+        return losses(self, out, batch)
+
+    def planning_loss(self, out: dict, batch: dict) -> dict:
+        return planning_terms(self.anchors, out, batch)
+
+
+class InstrumentPlanner(nn.Module):
+    """The model's own planner fed perception made straight from the dataset (an instrument row):
+    cfg.perception "ground_truth" or "sensor"; with s_uncer / d_uncer the fusion gets the world's
+    true b of every vertex. No raster, no perception training."""
+    perceives = False
+
+    def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
+        super().__init__()
+        self.cfg = cfg
+        self.planner = make_planner(cfg, anchors, temporal=False)
+
+    @property
+    def anchors(self) -> torch.Tensor:
+        return self.planner.anchors
+
+    def forward(self, batch: dict) -> dict:
+        inputs = {"perception": dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer),
+                  "ego_status": batch["ego_status"]}
+        return {**self.planner(**inputs), "planner_inputs": inputs}
+
+    select_plan = staticmethod(select_plan)
+
+    def loss_terms(self, out: dict, batch: dict) -> dict:
+        return planning_terms(self.anchors, out, batch)
+
+    planning_loss = loss_terms

@@ -9,7 +9,7 @@ from .config import WorldConfig
 from .geometry import box_corners, box_to_vertices, clip_polyline, polyline_lengths, resample_polyline, to_frame, wrap_angle
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import CHANNELS, HIDDEN_EDGE_EVIDENCE, OCCLUDED_EVIDENCE, Raster, noise_scale, occlusion, visible_sides, worn
+from .sensor import CHANNELS, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
 
 N_POINTS = 20          # vertices per map element / lane centre line
 N_HIST, N_FUT = 4, 6
@@ -114,7 +114,9 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     corners = verts[:, :4]
     sides = visible_sides(corners) if n else np.zeros((0, 4), bool)
     corner_seen = sides | np.roll(sides, 1, axis=1)                   # a corner is seen if an adjacent side is
-    hidden = np.concatenate([~corner_seen, np.zeros((n, 1), bool)], 1)
+    # a far side is hidden only behind a body at least 2 pixels wide: a pedestrian is one blob
+    wide = raw.sizes[keep, 0] >= 2 * cfg.resolution
+    hidden = np.concatenate([~corner_seen & wide[:, None], np.zeros((n, 1), bool)], 1)
     owner = np.repeat(np.arange(n), 5)
     occluded = occlusion(verts.reshape(-1, 2), corners, owner).reshape(n, 5) if cfg.occlusion else np.zeros((n, 5), bool)
     scale = noise_scale(cfg, verts, occluded, hidden, stage2)
@@ -135,26 +137,8 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     sample["agent_future"] = pad(poses[keep, N_HIST:])
     sample["agent_size"] = pad(raw.sizes[keep])
 
-    # --- map ------------------------------------------------------------------------------------
-    elems = _polylines(cfg, list(road.elements()), origin, yaw0, cfg.max_map_elements)
-    M = cfg.max_map_elements
-    mpts = np.array([p for _, p in elems]).reshape(-1, N_POINTS, 2)
-    mcls = np.array([k for k, _ in elems], dtype=np.int8)
-    m_occ = (occlusion(mpts.reshape(-1, 2), corners).reshape(mpts.shape[:2]) if cfg.occlusion
-             else np.zeros(mpts.shape[:2], bool))
-    m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2)
-    m_noisy = mpts + rng.laplace(0.0, m_scale)
-    evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
-    evidence[mcls == MAP_CLASSES.index("road_boundary")] = True   # kerbs do not wear off
-    sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
-                  map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),
-                  map_occluded=pad_to(m_occ, M, False, bool))
-    lanes = _polylines(cfg, [(k, ln.centre) for k, ln in enumerate(road.lanes)], origin, yaw0, cfg.max_lanes)
-    sample["lane_points"] = pad_to(np.array([p for _, p in lanes]).reshape(-1, N_POINTS, 2), cfg.max_lanes)
-    sample["lane_valid"] = pad_to(np.ones(len(lanes), bool), cfg.max_lanes, False, bool)
-
     # --- stop lines and lights ------------------------------------------------------------------
-    stops, states = [], []
+    stops, states, halt = [], [], []            # halt: world-frame stop lines whose light is red or yellow at t
     for ln in road.lanes:
         if ln.stop_s is None:
             continue
@@ -162,13 +146,35 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
         i = int(np.searchsorted(s, ln.stop_s))
         p, t = ln.centre[i], ln.centre[i + 1] - ln.centre[i]
         nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t) * 1.75
-        seg = to_frame(np.stack([p - nrm, p + nrm]), origin, yaw0)
+        world_seg = np.stack([p - nrm, p + nrm])
+        seg = to_frame(world_seg, origin, yaw0)
         if _in_bev(cfg, seg).any() and len(stops) < MAX_STOP_LINES:
+            state = raw.lights[:, ln.light_group] if ln.light_group >= 0 else np.full(len(raw.lights), -1)
             stops.append(seg)
-            states.append(raw.lights[:, ln.light_group] if ln.light_group >= 0 else np.full(len(raw.lights), -1))
+            states.append(state)
+            if state[CURRENT] in (1, 2):
+                halt.append((MAP_CLASSES.index("stop_line"), world_seg))
     sample["stop_lines"] = pad_to(np.array(stops).reshape(-1, 2, 2), MAX_STOP_LINES)
     sample["light_state"] = pad_to(np.array(states, np.int8).reshape(-1, len(raw.lights)), MAX_STOP_LINES, -1, np.int8)
     sample["drivable"], sample["drivable_count"] = _drivable(road.drivable, origin, yaw0)
+
+    # --- map: elements of the road, and the stop lines a red or yellow light makes visible --------
+    elems = _polylines(cfg, list(road.elements()) + halt, origin, yaw0, cfg.max_map_elements)
+    M = cfg.max_map_elements
+    mpts = np.array([p for _, p in elems]).reshape(-1, N_POINTS, 2)
+    mcls = np.array([k for k, _ in elems], dtype=np.int8)
+    m_occ = (occlusion(mpts.reshape(-1, 2), corners).reshape(mpts.shape[:2]) if cfg.occlusion
+             else np.zeros(mpts.shape[:2], bool))
+    evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
+    evidence[np.isin(mcls, (MAP_CLASSES.index("road_boundary"), MAP_CLASSES.index("stop_line")))] = True  # kerbs, lights
+    m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2, ~evidence)
+    m_noisy = mpts + rng.laplace(0.0, m_scale)
+    sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
+                  map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),
+                  map_occluded=pad_to(m_occ, M, False, bool))
+    lanes = _polylines(cfg, [(k, ln.centre) for k, ln in enumerate(road.lanes)], origin, yaw0, cfg.max_lanes)
+    sample["lane_points"] = pad_to(np.array([p for _, p in lanes]).reshape(-1, N_POINTS, 2), cfg.max_lanes)
+    sample["lane_valid"] = pad_to(np.ones(len(lanes), bool), cfg.max_lanes, False, bool)
 
     # --- artefacts of the stage2 renderer ---------------------------------------------------------
     artefact = np.zeros(n, np.int8)          # 0 none, 1 smeared, 2 duplicated
@@ -188,8 +194,8 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     sample["phantom_box"] = pad_to(phantoms[:, :5], MAX_PHANTOMS)
     sample["phantom_kind"] = pad_to(phantoms[:, 5].astype(np.int8), MAX_PHANTOMS, -1, np.int8)
 
-    sample["raster"] = _render(cfg, rng, sample, n, poses[keep], raw.classes[keep], sides, mcls, m_noisy, evidence,
-                               m_occ, stops, states, phantoms, stage2)
+    sample["raster"] = _render(rng, cfg, sample, n, poses[keep], raw.classes[keep], mcls, m_noisy, m_scale, phantoms,
+                               stage2)
     sample["layout"], sample["event"] = np.int8(raw.layout), np.int8(raw.event)
     return sample
 
@@ -200,22 +206,19 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
     return out
 
 
-def _render(cfg, rng, sample, n, past_poses, classes, sides, mcls, m_noisy, evidence, m_occ, stops, states,
-            phantoms, stage2) -> np.ndarray:
+def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, phantoms, stage2) -> np.ndarray:
+    """Every rendered vertex leaves evidence of intensity sensor.evidence_weight(its b), linearly
+    interpolated along the segments between vertices; map class k goes to channel k."""
     r = Raster(cfg)
-    if len(m_noisy):  # all map segments of a class in one call: both ends need evidence
-        ok = evidence[:, :-1] & evidence[:, 1:]
-        weight = np.where(m_occ, OCCLUDED_EVIDENCE, 1.0)
-        weight = 0.5 * (weight[:, :-1] + weight[:, 1:])
+    if len(m_noisy):  # all map segments of a class in one call
+        weight = evidence_weight(m_scale)
         for c in np.unique(mcls):
-            sel = ok & (mcls == c)[:, None]
-            r.segments(int(c), m_noisy[:, :-1][sel], m_noisy[:, 1:][sel], weight[sel])
-    for seg, st in zip(stops, states):
-        if st[CURRENT] in (1, 2):
-            r.segments(3, seg[:1], seg[1:], 1.0 if st[CURRENT] == 2 else 0.5)
+            sel = mcls == c
+            r.segments(int(c), m_noisy[sel, :-1].reshape(-1, 2), m_noisy[sel, 1:].reshape(-1, 2),
+                       weight[sel, :-1].reshape(-1), weight[sel, 1:].reshape(-1))
     scale = sample["agent_scale"][:n]
-    occ = sample["agent_occluded"][:n]
-    edge_w = np.where(sides, 1.0, HIDDEN_EDGE_EVIDENCE) * np.where(occ[:, :4] & np.roll(occ[:, :4], -1, 1), OCCLUDED_EVIDENCE, 1.0)
+    corner_w = evidence_weight(scale[:, :4])                        # (n, 4)
+    centre_w = evidence_weight(scale[:, 4])
     sizes = sample["agent_size"][:n]
     for t in range(N_HIST):  # past frames: the same noise model around the past true vertices
         if t == CURRENT:
@@ -228,8 +231,9 @@ def _render(cfg, rng, sample, n, past_poses, classes, sides, mcls, m_noisy, evid
             if not group.any():
                 continue
             c = v[group, :4]
-            r.segments(base + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), edge_w[group].reshape(-1))
-            r.points(base + t, v[group, 4], 1.0)
+            r.segments(base + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), corner_w[group].reshape(-1),
+                       np.roll(corner_w[group], -1, 1).reshape(-1))
+            r.points(base + t, v[group, 4], centre_w[group])
         if stage2:
             smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
             vel = sample["agent_velocity"][smeared]

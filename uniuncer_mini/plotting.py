@@ -12,7 +12,7 @@ from .roads import MAP_CLASSES
 from .scenario import AGENT_CLASSES, EVENTS
 from .sensor import CHANNELS
 
-MAP_COLOURS = {"lane_divider": "tab:orange", "road_boundary": "black", "ped_crossing": "tab:purple"}
+MAP_COLOURS = {"lane_divider": "tab:orange", "road_boundary": "black", "ped_crossing": "tab:purple", "stop_line": "tab:red"}
 AGENT_COLOURS = {"car": "tab:blue", "truck": "navy", "cyclist": "tab:green", "pedestrian": "tab:red", "obstacle": "grey"}
 
 

@@ -14,7 +14,8 @@ from .geometry import densify, polyline_lengths
 
 LANE_WIDTH = 3.5
 REACH = 120.0  # roads run this far (m) from the layout's origin; the ego starts near it
-MAP_CLASSES = ("lane_divider", "road_boundary", "ped_crossing")
+# map element classes; observe.py adds "stop_line": the stop lines whose light is red or yellow at t
+MAP_CLASSES = ("lane_divider", "road_boundary", "ped_crossing", "stop_line")
 
 
 @dataclass

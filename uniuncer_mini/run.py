@@ -23,7 +23,7 @@ from .config import ConfigError
 from .evaluate import evaluate
 from .files import atomic_write, write_json
 from .losses import NonFiniteLoss
-from .model import MiniSparseDrive
+from .model import InstrumentPlanner, MiniSparseDrive
 from .runconfig import CHOICES, RunConfig
 from .train import planning_anchors, train
 from .world import dataset
@@ -33,22 +33,36 @@ STALE = ("metrics.json", "per_scene.npz", "log.csv", "last.pt", "best.pt")
 
 def run_id(cfg: RunConfig) -> str:
     flags = [name for name in ("s_uncer", "d_uncer", "uncer_gate") if getattr(cfg, name)]
-    return f"{'+'.join(flags) or cfg.planner}__seed{cfg.seed}"
+    source = [] if cfg.perception == "learned" else [cfg.perception]
+    return f"{'+'.join(source + flags) or cfg.planner}__seed{cfg.seed}"
 
 
 def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     """Train, validation and test scenes of the run's preset: independent random streams of the
     world (data_seed, +1, +2), shared by every row and seed that uses the same world and preset."""
     world = cfg.world_config()
-    return {part: dataset(world, cfg.resolved(f"{part}_scenes"), cfg.data_seed + offset, "stage1", progress=progress)
-            for offset, part in enumerate(("train", "val", "test"))}
+    sizes = {"train": max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes")), "val": cfg.resolved("val_scenes"),
+             "test": cfg.resolved("test_scenes")}
+    out = {part: dataset(world, sizes[part], cfg.data_seed + offset, "stage1", progress=progress)
+           for offset, part in enumerate(("train", "val", "test"))}
+    # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
+    # scenes include the perception stage's
+    out["planner"] = out["train"]
+    out["train"] = {k: v[:cfg.resolved("train_scenes")] for k, v in out["planner"].items()}
+    return out
+
+
+def model_class(cfg: RunConfig):
+    if cfg.planner == "ego_mlp":
+        return EgoMLP
+    return MiniSparseDrive if cfg.perception == "learned" else InstrumentPlanner
 
 
 def build_model(cfg: RunConfig, train_data: dict):
     if cfg.planner == "ego_mlp":
         return EgoMLP()
     anchors = planning_anchors(train_data, cfg.model_config().modes, cfg.seed)
-    return MiniSparseDrive(cfg.model_config(), anchors)
+    return model_class(cfg)(cfg.model_config(), anchors)
 
 
 def load_model(run_dir, checkpoint: str = "best.pt"):
@@ -61,7 +75,7 @@ def load_model(run_dir, checkpoint: str = "best.pt"):
     if cfg.planner == "ego_mlp":
         model = EgoMLP()
     else:
-        model = MiniSparseDrive(cfg.model_config(), torch.zeros_like(state["anchors"]))
+        model = model_class(cfg)(cfg.model_config(), torch.zeros_like(state["planner.anchors"]))
     model.load_state_dict(state)
     return cfg, model.eval()
 
@@ -86,12 +100,14 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     if cfg.planner != "constant_velocity":
         torch.manual_seed(cfg.seed)
         model = build_model(cfg, data["train"]).to(cfg.device)
-        summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress)
+        summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
+                        data["planner"])
     t_train = time.perf_counter()
     metrics, per_scene = evaluate(model, data["test"])
     t_end = time.perf_counter()
     metrics.update({
         "run_id": run_id(cfg), "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
+        "planner_scenes": len(data["planner"]["raster"]) if cfg.schedule["planner_epochs"] else 0,
         "train_steps": summary.get("steps", 0), "best_val_l2_avg": summary.get("best_val_l2_avg"),
         "data_s": t_data - t_start, "train_s": t_train - t_data, "eval_s": t_end - t_train, "total_s": t_end - t_start,
         "threads": torch.get_num_threads(),
@@ -113,10 +129,11 @@ def _parser() -> argparse.ArgumentParser:
                         ("--uncer-gate", "uncertainty-aware gate")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "uncertainty_source",
-                 "planner", "device"):
+                 "planner", "perception", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
-    for name in ("data_seed", "threads", "train_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
+    for name in ("data_seed", "threads", "modes", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
+                 "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -130,7 +147,7 @@ def main(argv=None) -> int:
     if args.config:
         try:
             values = json.loads(args.config.read_text())
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             parser.error(f"--config {args.config}: {err}")
         if not isinstance(values, dict):
             parser.error(f"--config {args.config}: expected a JSON object of RunConfig fields")
@@ -142,6 +159,8 @@ def main(argv=None) -> int:
         cfg = RunConfig.from_dict(values)
     except (ConfigError, TypeError) as err:
         parser.error(str(err))
+    if cfg.out and Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        parser.error(f"--out {cfg.out}: exists and is not a folder")
     try:
         metrics = run_experiment(cfg, progress=not args.quiet)
     except NonFiniteLoss as err:

@@ -16,6 +16,7 @@ from .fusion import FUSION_INPUTS
 from .gate import GATE_TARGETS
 from .laplace import SCALE_ACTIVATIONS
 from .model import ModelConfig
+from .planner import PERCEPTION_SOURCES
 
 PLANNERS = ("sparsedrive", "constant_velocity", "ego_mlp")
 DYNAMIC_VERTICES = ("corners_centre", "centre")
@@ -25,13 +26,16 @@ DEVICES = ("cpu", "cuda")
 # Data and schedule of each preset. The test scenes are the same for every row and seed of a
 # preset (data_seed), so rows can be compared paired, scene by scene.
 PRESETS = {
-    "smoke": dict(train_scenes=48, val_scenes=16, test_scenes=24, epochs=2, batch_size=16, lr=2e-3),
-    "quick": dict(train_scenes=1000, val_scenes=200, test_scenes=500, epochs=8, batch_size=32, lr=2e-3),
-    "paper": dict(train_scenes=3000, val_scenes=300, test_scenes=1000, epochs=10, batch_size=32, lr=2e-3),
+    "smoke": dict(train_scenes=48, planner_scenes=64, val_scenes=16, test_scenes=24, epochs=2, planner_epochs=1,
+                  batch_size=16, lr=2e-3),
+    "quick": dict(train_scenes=1000, planner_scenes=3000, val_scenes=200, test_scenes=500, epochs=8, planner_epochs=6,
+                  batch_size=32, lr=2e-3),
+    "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=6,
+                  batch_size=32, lr=2e-3),
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
-           "preset": tuple(PRESETS), "device": DEVICES}
+           "perception": PERCEPTION_SOURCES, "preset": tuple(PRESETS), "device": DEVICES}
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,9 @@ class RunConfig:
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements
     planner: str = "sparsedrive"     # "sparsedrive" (the model), or the reference planners "constant_velocity", "ego_mlp"
+    perception: str = "learned"      # what the planner reads: "learned" (BEV decoders), or an instrument row's
+                                     # "ground_truth" / "sensor" (rendered vertices; s_uncer, d_uncer: + true b)
+    modes: int = 6                   # planning modes per command (SparseDrive: 6; 1 is a plain regression)
     # --- the experiment --------------------------------------------------------------------------
     preset: str = "quick"            # data size and schedule: "smoke" (tests), "quick" (minutes), "paper" (reference)
     seed: int = 0                    # model initialisation and batch order
@@ -57,10 +64,12 @@ class RunConfig:
     out: str = ""                    # run folder for config.json, metrics.json, log.csv, checkpoints ("" = none)
     world: dict = field(default_factory=dict)  # WorldConfig fields to override
     # --- overrides of the preset (None: the preset's value) --------------------------------------
-    train_scenes: int | None = None  # training scenes
+    train_scenes: int | None = None  # training scenes of the first stage (the whole model)
+    planner_scenes: int | None = None  # training scenes of the planner stage (they include the first train_scenes)
     val_scenes: int | None = None    # validation scenes (selects the best checkpoint)
     test_scenes: int | None = None   # held-out test scenes
-    epochs: int | None = None        # passes over the training scenes
+    epochs: int | None = None        # passes over the training scenes, the whole model on all its losses
+    planner_epochs: int | None = None  # then passes of the planner alone on the frozen perception (0: none)
     batch_size: int | None = None    # samples per step
     lr: float | None = None          # peak AdamW learning rate (one-cycle schedule)
 
@@ -131,8 +140,10 @@ def validate(cfg: RunConfig) -> None:
     for name in ("seed", "data_seed", "threads"):
         if getattr(cfg, name) < 0:
             _fail(name, f"must be >= 0, got {getattr(cfg, name)}")
-    for name in ("train_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
-        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:
+    if cfg.planner_epochs is not None and cfg.planner_epochs < 0:
+        _fail("planner_epochs", f"must be >= 0, got {cfg.planner_epochs}")
+    for name in ("modes", "train_scenes", "planner_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
+        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:  # modes is never None
             _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
@@ -142,6 +153,15 @@ def validate(cfg: RunConfig) -> None:
         _fail("uncertainty_source", "'oracle' feeds the fusion module, which needs s_uncer or d_uncer")
     if cfg.planner != "sparsedrive" and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
         _fail("planner", f"the reference planner {cfg.planner!r} has no uncertainty modules; unset the flags")
+    if cfg.perception != "learned":
+        if cfg.planner != "sparsedrive":
+            _fail("perception", f"{cfg.perception!r} feeds the model's planner; planner must be 'sparsedrive'")
+        if cfg.perception == "ground_truth" and (cfg.s_uncer or cfg.d_uncer):
+            _fail("perception", "'ground_truth' has no noise to fuse; s_uncer and d_uncer need 'sensor' (true b)")
+        if cfg.uncertainty_source != "predicted":
+            _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) always fuses the world's true b")
+        if cfg.uncer_gate and cfg.gate_target == "temporal":
+            _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
     if cfg.device == "cuda":
         import torch
         if not torch.cuda.is_available():

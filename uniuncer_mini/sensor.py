@@ -3,9 +3,12 @@
 Every vertex the model is asked to predict (20 per map element, 5 per agent: 4 corners + centre)
 is rendered at a position drawn from Laplace(true, b) per axis, and b is stored. b grows with
 range, with occlusion (ray cast from the ego), on the sides of a vehicle that face away from the
-ego, and in the stage2 split; worn paint removes map evidence. The rendered vertices are splatted
-into a BEV raster: rows along x, columns along y, raster[c, i, j] covers
-x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * res, + res).
+ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.noise_mult.
+
+Every vertex leaves evidence, and its intensity fades as its b grows (`evidence_weight`), so an
+ideal observer of the raster could read b back: a far corner or worn paint is faint, not absent.
+The rendered vertices are splatted into a BEV raster: rows along x, columns along y,
+raster[c, i, j] covers x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * res, + res).
 """
 from __future__ import annotations
 
@@ -18,21 +21,31 @@ CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yell
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
             "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0")
 SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
-HIDDEN_EDGE_EVIDENCE = 0.0  # intensity of a vehicle side facing away from the ego (no return)
-OCCLUDED_EVIDENCE = 0.5     # intensity of an occluded sample
+FADE_SCALE = 0.2      # metres: evidence of a vertex with mean scale b has intensity min(1, FADE_SCALE / b)
+FADE_FLOOR = 0.05     # the faintest evidence a vertex leaves
 
 
-def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden: np.ndarray, stage2: bool) -> np.ndarray:
-    """Laplace scale (..., 2) per axis of vertices at pts (..., 2): grows with range, occlusion and
-    hidden sides, and is larger along the viewing ray (range error) than across it."""
+def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden: np.ndarray, stage2: bool,
+                worn_paint: np.ndarray | None = None) -> np.ndarray:
+    """Laplace scale (..., 2) per axis of vertices at pts (..., 2): grows with range, occlusion,
+    hidden sides and worn paint, and is larger along the viewing ray (range error) than across it."""
     r = np.linalg.norm(pts, axis=-1)
-    b = cfg.noise_base * (1 + cfg.noise_range_gain * r)
+    b = cfg.noise_mult * cfg.noise_base * (1 + cfg.noise_range_gain * r)
     b = b * (1 + cfg.occlusion_noise_gain * occluded) * (1 + cfg.hidden_side_gain * hidden)
+    if worn_paint is not None:
+        b = b * (1 + cfg.worn_noise_gain * worn_paint)
     if stage2:
         b = b * cfg.stage2_noise_mult
     bearing = np.arctan2(pts[..., 1], pts[..., 0])
     aniso = cfg.radial_anisotropy
     return np.stack([b * (1 + aniso * np.abs(np.cos(bearing))), b * (1 + aniso * np.abs(np.sin(bearing)))], axis=-1)
+
+
+def evidence_weight(scale: np.ndarray) -> np.ndarray:
+    """(...,) intensity of the evidence a vertex with scale (..., 2) leaves: 1 up to FADE_SCALE of
+    mean scale, then fading as 1 / b (down to FADE_FLOOR)."""
+    b = scale.mean(-1)
+    return np.clip(FADE_SCALE / np.maximum(b, FADE_SCALE), FADE_FLOOR, 1.0)
 
 
 def occlusion(points: np.ndarray, boxes: np.ndarray, owner: np.ndarray | None = None) -> np.ndarray:
@@ -60,7 +73,7 @@ def visible_sides(corners: np.ndarray) -> np.ndarray:
 
 
 def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
-    """(M, P) evidence mask: some elements lose one contiguous stretch, about `share` of all points."""
+    """(M, P) False on worn paint: some elements lose one contiguous stretch, about `share` of all points."""
     keep = np.ones((n_elements, n_points), dtype=bool)
     if share <= 0:
         return keep
@@ -84,15 +97,18 @@ class Raster:
         pts = np.asarray(pts, float).reshape(-1, 2)
         self.chunks.append((channel, pts, np.broadcast_to(np.asarray(weight, float), len(pts))))
 
-    def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight):
-        """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres."""
+    def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight_a, weight_b=None):
+        """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres, the intensity
+        going linearly from weight_a at a to weight_b at b (default: weight_a all along)."""
         if not len(a):
             return
         n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / SAMPLE_SPACING).astype(int))
         seg = np.repeat(np.arange(len(a)), n)
         frac = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
         pts = a[seg] + (b - a)[seg] * frac[:, None]
-        self.points(channel, pts, np.broadcast_to(np.asarray(weight, float), len(a))[seg])
+        wa = np.broadcast_to(np.asarray(weight_a, float), len(a))[seg]
+        wb = wa if weight_b is None else np.broadcast_to(np.asarray(weight_b, float), len(a))[seg]
+        self.points(channel, pts, wa + (wb - wa) * frac)
 
     def render(self, n_channels: int) -> np.ndarray:
         out = np.zeros(n_channels * self.h * self.w)
@@ -109,5 +125,6 @@ class Raster:
                 ok = (i >= 0) & (i < self.h) & (j >= 0) & (j < self.w)
                 flat = (ch[ok] * self.h + i[ok]) * self.w + j[ok]
                 out += np.bincount(flat, weights=(wts * wt)[ok], minlength=out.size)
-        # about 3 samples fall on a pixel a line crosses: a line of full evidence saturates
-        return np.clip(out * (255 / 1.5), 0, 255).astype(np.uint8).reshape(n_channels, self.h, self.w)
+        # about 3 samples fall on a pixel a line crosses: a line of full evidence reaches about half
+        # the scale, so where lines meet (a corner) their evidence adds up instead of clipping
+        return np.clip(out * (255 / 3.0), 0, 255).astype(np.uint8).reshape(n_channels, self.h, self.w)

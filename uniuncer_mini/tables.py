@@ -40,11 +40,12 @@ def load_sweep(sweep: Path) -> tuple[dict, pd.DataFrame]:
     sweep = Path(sweep)
     try:
         info = json.loads((sweep / "sweep.json").read_text())
-    except (OSError, ValueError) as err:
-        raise TableError(f"{sweep}: not a sweep folder ({sweep / 'sweep.json'}: {err})") from None
+        rows, seeds = info["grid"]["rows"], info["seeds"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TableError(f"{sweep}: not a sweep folder ({sweep / 'sweep.json'}: {type(err).__name__}: {err})") from None
     records = []
-    for row in info["grid"]["rows"]:
-        for seed in info["seeds"]:
+    for row in rows:
+        for seed in seeds:
             path = sweep / "runs" / f"{row['name']}__seed{seed}" / "metrics.json"
             if path.exists():
                 try:
@@ -59,8 +60,12 @@ def load_sweep(sweep: Path) -> tuple[dict, pd.DataFrame]:
 def per_scene_averages(run_folder: Path) -> dict:
     """Per test scene, its contribution to l2_avg and col_avg (ST-P3): their means over scenes are
     exactly the metrics, so resampling scenes resamples the metrics."""
-    with np.load(run_folder / "per_scene.npz") as z:
-        l2, col = z["l2"], 100.0 * (z["collision"] & ~z["expert_collision"])
+    path = run_folder / "per_scene.npz"
+    try:
+        with np.load(path) as z:
+            l2, col = z["l2"], 100.0 * (z["collision"] & ~z["expert_collision"])
+    except Exception as err:  # truncated, not an npz, missing arrays
+        raise TableError(f"{path}: unreadable ({type(err).__name__}: {err})") from None
     return {name: np.mean([v[:, :h].mean(1) for h in HORIZONS], axis=0) for name, v in (("l2_avg", l2), ("col_avg", col))}
 
 
@@ -78,10 +83,11 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = BOOTSTRAP_SAMP
     return float(100 * (a.mean() - base) / base), float(lo), float(hi)
 
 
-def changes_vs_baseline(sweep: Path, info: dict) -> pd.DataFrame:
-    """Per row: relative change (%) of l2_avg and col_avg vs the baseline row, paired bootstrap CI."""
+def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None) -> pd.DataFrame:
+    """Per row: relative change (%) of l2_avg and col_avg vs the baseline row (default: the grid's
+    first non-context row), paired bootstrap CI."""
     rows = info["grid"]["rows"]
-    baseline = next(r["name"] for r in rows if not r.get("context"))
+    baseline = baseline or next(r["name"] for r in rows if not r.get("context"))
     out = {}
     for row in rows:
         seeds = [s for s in info["seeds"] if all((sweep / "runs" / f"{n}__seed{s}" / "per_scene.npz").exists()
@@ -203,7 +209,72 @@ def compile_tables(sweep) -> dict:
             if display.empty:
                 continue
         written[name] = _write(sweep / "tables", name, display, numeric, best, base.format(layout=layouts[name]) + note)
+    names = {r["name"] for r in info["grid"]["rows"]}
+    if set(LADDER) <= names and set(LADDER) <= set(runs["row"]):
+        display, numeric = ladder_table(sweep, info, runs)
+        written["ladder"] = _write(sweep / "tables", "ladder", display, numeric, {}, base.format(layout="The ladder") + (
+            " Δ vs the ego-status MLP in % [paired bootstrap 95 % interval], * where it excludes 0; gap recovered: "
+            "(ego MLP - row) / (ego MLP - planner on ground truth), in %."))
+    display, numeric = pairs_table(sweep, info)
+    if not display.empty:
+        written["pairs"] = _write(sweep / "tables", "pairs", display, numeric, {}, base.format(layout="Pairs") + (
+            " Each row against the row it names: change of the averages in % [paired bootstrap 95 % interval], "
+            "* where it excludes 0."))
     return written
+
+
+LADDER = ("ego_mlp", "gt_perception")  # the ladder's ends: ego status alone, and the planner on ground truth
+
+
+def ladder_table(sweep: Path, info: dict, runs: pd.DataFrame, digits: int = 3) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every row placed on the instrument ladder: its averages, the change vs the ego-status MLP
+    (paired bootstrap), and the share of the gap from the ego-status MLP to the planner on ground
+    truth that it recovers (100 %: as good as ground truth; below 0: worse than ego status alone)."""
+    low, high = LADDER
+    changes = changes_vs_baseline(sweep, info, low)
+    means = runs.groupby("row")[["l2_avg", "col_avg"]].mean()
+    display, numeric = {}, {}
+    for row in info["grid"]["rows"]:
+        name = row["name"]
+        if name not in means.index:
+            continue
+        g = runs[runs["row"] == name]
+        cells, nums = {}, {"n_seeds": len(g)}
+        for m in ("l2_avg", "col_avg"):
+            sd = float(g[m].std(ddof=1)) if len(g) > 1 else 0.0
+            cells[m], nums[m], nums[m + "_sd"] = _fmt(float(g[m].mean()), sd, len(g), digits), float(g[m].mean()), sd
+        for m in ("l2_avg", "col_avg"):
+            if name == low:
+                cells[f"Δ {m} vs ego MLP %"] = "reference"
+            elif name in changes.index:
+                c = changes.loc[name]
+                cells[f"Δ {m} vs ego MLP %"] = _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
+                nums.update({f"{k}_vs_ego_mlp": c[k] for k in (f"d_{m}", f"d_{m}_lo", f"d_{m}_hi")})
+            gap = means.loc[low, m] - means.loc[high, m]
+            share = 100 * (means.loc[low, m] - means.loc[name, m]) / gap if gap else float("nan")
+            cells[f"{m} gap recovered %"] = "-" if share != share else f"{share:.0f}"
+            nums[f"{m}_gap_recovered"] = share
+        display[row["label"]], numeric[row["label"]] = cells, nums
+    return pd.DataFrame(display).T, pd.DataFrame(numeric).T
+
+
+def pairs_table(sweep: Path, info: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Rows that name another row in `versus` (e.g. the sensor with its true b vs without): the
+    change of the averages, paired bootstrap over test scenes."""
+    labels = {r["name"]: r["label"] for r in info["grid"]["rows"]}
+    display, numeric = {}, {}
+    for row in info["grid"]["rows"]:
+        other = row.get("versus")
+        if not other:
+            continue
+        changes = changes_vs_baseline(sweep, info, other)
+        if row["name"] not in changes.index:
+            continue
+        c = changes.loc[row["name"]]
+        display[row["label"]] = {"versus": labels[other], **{f"Δ {m} %": _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
+                                                             for m in ("l2_avg", "col_avg")}}
+        numeric[row["label"]] = {"versus": other, **c.to_dict()}
+    return pd.DataFrame(display).T, pd.DataFrame(numeric).T
 
 
 def _interval(values: pd.Series) -> tuple[float, float]:
@@ -269,13 +340,41 @@ def compare_with_paper(sweep: Path) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def _setup(info: dict, runs: pd.DataFrame) -> dict:
+    """What a sweep was run with, beyond its rows: preset, seeds, test scenes, threads."""
+    return {"preset": info.get("preset"), "seeds": sorted(int(x) for x in runs["seed"].unique()),
+            "test scenes": sorted(int(x) for x in runs["test_scenes"].dropna().unique()),
+            "torch threads": sorted(int(x) for x in runs["threads"].dropna().unique()) if "threads" in runs else []}
+
+
+def setup_differences(a: Path, b: Path) -> list[str]:
+    """Lines saying how two sweeps were set up differently, and what that means for a comparison."""
+    (info_a, runs_a), (info_b, runs_b) = load_sweep(a), load_sweep(b)
+    sa, sb = _setup(info_a, runs_a), _setup(info_b, runs_b)
+    lines = [f"- {k}: {sa[k]} in A, {sb[k]} in B" for k in sa if sa[k] != sb[k]]
+    if not lines:
+        return ["Both sweeps have the same preset, seeds, test scenes and threads: a difference is the rows' own "
+                "(or the code's, if it changed between the two)."]
+    notes = []
+    if sa["preset"] != sb["preset"] or sa["test scenes"] != sb["test scenes"]:
+        notes.append("other presets train on other amounts of data and test on other scenes, so a difference of a row "
+                     "between A and B mixes the preset's effect with the row's; only the differences between rows "
+                     "*within* each sweep (the tables' Δ columns) can be attributed to the rows")
+    if sa["seeds"] != sb["seeds"]:
+        notes.append("other seeds: single-seed means carry seed-to-seed noise the intervals cannot show")
+    if sa["torch threads"] != sb["torch threads"]:
+        notes.append("other thread counts change timings (FPS) and, through floating-point order, metrics slightly")
+    return ["**The two sweeps were set up differently:**", *lines, *[f"- so: {n}" for n in notes]]
+
+
 def compare(a, b, out=None) -> str:
     """Write and return (markdown) the comparison of sweep a with sweep b, or with "paper"."""
     a = Path(a)
     table = compare_with_paper(a) if str(b) == "paper" else compare_sweeps(a, Path(b))
     name = "compare_paper" if str(b) == "paper" else f"compare_{Path(b).name}"
     folder = Path(out) if out else a / "tables"
-    markdown = f"{a} vs {b}\n\n{table.to_markdown(index=False, floatfmt='.3f')}\n"
+    header = "" if str(b) == "paper" else "\n".join(setup_differences(a, Path(b))) + "\n\n"
+    markdown = f"{a} (A) vs {b} (B)\n\n{header}{table.to_markdown(index=False, floatfmt='.3f')}\n"
     atomic_write(folder / f"{name}.md", lambda tmp: Path(tmp).write_text(markdown))
     atomic_write(folder / f"{name}.csv", lambda tmp: table.to_csv(tmp, index=False))
     return markdown

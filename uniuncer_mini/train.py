@@ -11,14 +11,14 @@ import torch
 from scipy.cluster.vq import kmeans2
 from tqdm.auto import tqdm
 
-from .baselines import EgoMLP, constant_velocity
+from .baselines import constant_velocity
 from .files import atomic_write
-from .losses import check_finite, losses
+from .losses import check_finite
 from .metrics import per_scene_planning, planning_metrics
 from .observe import COMMANDS
 
-BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_scale",
-              "agent_class", "agent_box", "agent_vertices", "agent_scale")
+BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
+              "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity")
 
 
 def to_batch(data: dict, index, device: str = "cpu") -> dict:
@@ -43,10 +43,6 @@ def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     return torch.tensor(np.stack(out), dtype=torch.float32)
 
 
-def loss_terms(model, out: dict, batch: dict) -> dict:
-    return model.loss_terms(out, batch) if isinstance(model, EgoMLP) else losses(model, out, batch)
-
-
 @torch.no_grad()
 def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") -> np.ndarray:
     """(N, 6, 2) plans for the expert's command of every scene."""
@@ -66,58 +62,118 @@ def _save(path: Path, model, epoch: int, val_l2: float):
     atomic_write(path, lambda tmp: torch.save({"model": model.state_dict(), "epoch": epoch, "val_l2": val_l2}, tmp))
 
 
+@torch.no_grad()
+def planner_input_cache(model, data: dict, batch_size: int = 64, device: str = "cpu") -> dict:
+    """The planner's inputs (out["planner_inputs"]: perception dict, ego status, temporal features)
+    of every scene, from the frozen model, stacked along the scenes."""
+    model.eval()
+    parts = []
+    for start in range(0, len(data["raster"]), batch_size):
+        parts.append(model(to_batch(data, slice(start, start + batch_size), device))["planner_inputs"])
+
+    def stack(items):
+        if isinstance(items[0], dict):
+            return {k: stack([it[k] for it in items]) for k in items[0]}
+        return None if items[0] is None else torch.cat(items)
+    return stack(parts)
+
+
+def _index(inputs, index):
+    if isinstance(inputs, dict):
+        return {k: _index(v, index) for k, v in inputs.items()}
+    return None if inputs is None else inputs[index]
+
+
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
-          device: str = "cpu", progress: bool = True) -> dict:
-    """Train in place; returns the history (one dict per epoch) and loads the best weights back."""
-    n, bs, epochs = len(train_data["raster"]), schedule["batch_size"], schedule["epochs"]
-    steps_per_epoch = -(-n // bs)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=schedule["lr"], weight_decay=1e-2)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
-                                                    total_steps=epochs * steps_per_epoch, pct_start=0.1)
+          device: str = "cpu", progress: bool = True, planner_data: dict | None = None) -> dict:
+    """Train in place, in two stages: `epochs` of the whole model on all its losses over
+    train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
+    rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
+    planning on what it perceives; a frozen perception costs one forward pass per scene, so the
+    planner can see more scenes). Returns the history (one dict per epoch) and loads the best
+    weights (lowest validation L2, over both stages) back."""
+    planner_data = train_data if planner_data is None else planner_data
+    bs = schedule["batch_size"]
+    epochs, planner_epochs = schedule["epochs"], schedule.get("planner_epochs", 0)
     order = torch.Generator().manual_seed(seed)
-    history, best, best_state, step = [], float("inf"), None, 0
-    bar = tqdm(total=epochs * steps_per_epoch, desc="train", unit="step", disable=not progress, mininterval=2.0)
-    for epoch in range(1, epochs + 1):
-        model.train()
-        sums, t0 = {}, time.perf_counter()
-        for index in torch.randperm(n, generator=order).split(bs):
-            batch = to_batch(train_data, index.numpy(), device)
-            terms = loss_terms(model, model(batch), batch)
-            step += 1
-            check_finite(terms, step)
-            loss = sum(terms.values())
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-            optimiser.step()
-            scheduler.step()
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v.item()
-            sums["loss"] = sums.get("loss", 0.0) + loss.item()
-            bar.update()
-            bar.set_postfix(loss=f"{loss.item():.3f}", refresh=False)
-        val_l2 = validation_l2(model, val_data, device)
-        row = {"epoch": epoch, "step": step, "lr": scheduler.get_last_lr()[0],
-               **{k: v / steps_per_epoch for k, v in sums.items()}, "val_l2_avg": val_l2,
-               "seconds": time.perf_counter() - t0}
-        history.append(row)
-        improved = val_l2 < best
-        if improved:
-            best, best_state = val_l2, {k: v.detach().clone() for k, v in model.state_dict().items()}
-        if run_dir is not None:
-            _append_log(run_dir / "log.csv", row)
-            _save(run_dir / "last.pt", model, epoch, val_l2)
-            if improved:
-                _save(run_dir / "best.pt", model, epoch, val_l2)
+    log = {"history": [], "best": float("inf"), "best_state": None, "step": 0}
+    total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
+    bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
+
+    def run_stage(stage: int, n_epochs: int, n: int, parameters, step_loss):
+        if not n_epochs:
+            return
+        steps_per_epoch = -(-n // bs)
+        optimiser = torch.optim.AdamW(parameters, lr=schedule["lr"], weight_decay=1e-2)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
+                                                        total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
+        for _ in range(n_epochs):
+            model.train()
+            sums, t0 = {}, time.perf_counter()
+            for index in torch.randperm(n, generator=order).split(bs):
+                terms = step_loss(index.numpy())
+                log["step"] += 1
+                check_finite(terms, log["step"])
+                loss = sum(terms.values())
+                optimiser.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(parameters, 5.0)
+                optimiser.step()
+                scheduler.step()
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v.item()
+                sums["loss"] = sums.get("loss", 0.0) + loss.item()
+                bar.update()
+                bar.set_postfix(loss=f"{loss.item():.3f}", refresh=False)
+            _end_epoch(model, log, stage, scheduler, sums, steps_per_epoch, val_data, device, run_dir, t0)
+
+    def joint_loss(index):
+        batch = to_batch(train_data, index, device)
+        return model.loss_terms(model(batch), batch)
+    run_stage(1, epochs, len(train_data["raster"]), list(model.parameters()), joint_loss)
+
+    if planner_epochs:
+        cache = planner_input_cache(model, planner_data, device=device)
+
+        def planner_loss(index):
+            batch = {k: torch.as_tensor(np.asarray(planner_data[k][index])).to(device) for k in ("ego_future", "command")}
+            return model.planning_loss(model.planner(**_index(cache, torch.as_tensor(index))), batch)
+        run_stage(2, planner_epochs, len(planner_data["raster"]), list(model.planner.parameters()), planner_loss)
     bar.close()
-    model.load_state_dict(best_state)
-    return {"history": history, "best_val_l2_avg": best, "steps": step}
+    model.load_state_dict(log["best_state"])
+    return {"history": log["history"], "best_val_l2_avg": log["best"], "steps": log["step"]}
+
+
+def _end_epoch(model, log, stage, scheduler, sums, steps_per_epoch, val_data, device, run_dir, t0):
+    val_l2 = validation_l2(model, val_data, device)
+    epoch = len(log["history"]) + 1
+    row = {"epoch": epoch, "stage": stage, "step": log["step"], "lr": scheduler.get_last_lr()[0],
+           **{k: v / steps_per_epoch for k, v in sums.items()}, "val_l2_avg": val_l2,
+           "seconds": time.perf_counter() - t0}
+    log["history"].append(row)
+    improved = val_l2 < log["best"]
+    if improved:
+        log["best"], log["best_state"] = val_l2, {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if run_dir is not None:
+        _append_log(run_dir / "log.csv", row)
+        _save(run_dir / "last.pt", model, epoch, val_l2)
+        if improved:
+            _save(run_dir / "best.pt", model, epoch, val_l2)
 
 
 def _append_log(path: Path, row: dict):
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+    """Append a row; a row with other columns (the planner stage logs fewer loss terms) rewrites
+    the file with the union of the columns."""
+    rows = []
+    if path.exists():
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    fields = list(dict.fromkeys([k for r in rows for k in r] + list(row)))
+    if rows and list(rows[0]) == fields:
+        with open(path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writerow(row)
+        return
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, restval="")
+        writer.writeheader()
+        writer.writerows(rows + [row])

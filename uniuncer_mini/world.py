@@ -38,7 +38,7 @@ ARRAYS = {
     "agent_vertices": ("(A, 5, 2)", "true BEV vertices: 4 corners (front-left, front-right, rear-right, rear-left) + centre"),
     "agent_noisy": ("(A, 5, 2)", "vertices as the sensor rendered them at t"),
     "agent_scale": ("(A, 5, 2)", "Laplace scale b (m) per vertex and axis of that rendering"),
-    "agent_seen": ("(A, 5)", "vertex on a side facing the ego (False: far corner, no return)"),
+    "agent_seen": ("(A, 5)", "vertex on a side facing the ego, or of a body under 2 pixels wide (False: far corner, faint return, larger b)"),
     "agent_occluded": ("(A, 5)", "ray from the ego to the vertex blocked by another agent"),
     "agent_past": ("(A, 4, 3)", "x, y, yaw at t-1.5..t (track history)"),
     "agent_future": ("(A, 6, 3)", "x, y, yaw at t+0.5..t+3 s"),
@@ -46,10 +46,10 @@ ARRAYS = {
     "phantom_box": ("(8, 5)", "stage2 rendered objects with no label: x, y, w, l, yaw"),
     "phantom_kind": ("(8,)", "0 phantom, 1 duplicate of a real agent, -1 padding"),
     "map_points": ("(M, 20, 2)", "true map element polylines (m), clipped to the BEV"),
-    "map_class": ("(M,)", "0 lane divider, 1 road boundary, 2 pedestrian crossing; -1 padding"),
+    "map_class": ("(M,)", "0 lane divider, 1 road boundary, 2 pedestrian crossing, 3 stop line with a red or yellow light; -1 padding"),
     "map_noisy": ("(M, 20, 2)", "map vertices as rendered"),
     "map_scale": ("(M, 20, 2)", "Laplace scale b (m) per vertex and axis"),
-    "map_evidence": ("(M, 20)", "False where worn paint returned nothing"),
+    "map_evidence": ("(M, 20)", "False on worn paint (faint evidence, larger b)"),
     "map_occluded": ("(M, 20)", "ray to the vertex blocked by an agent"),
     "lane_points": ("(L, 20, 2)", "lane centre lines in the direction of travel"),
     "lane_valid": ("(L,)", "lane slot used"),
@@ -132,8 +132,10 @@ def dataset(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", p
     if path.exists():
         try:
             return load(path)[0]
-        except (OSError, ValueError, KeyError):
-            path.unlink()  # a corrupt cache entry is regenerated
+        except Exception as err:  # truncated, not a zip, missing arrays...: regenerate it
+            print(f"warning: the world cache entry {path} is unreadable ({type(err).__name__}); regenerating it",
+                  file=sys.stderr)
+            path.unlink(missing_ok=True)
     data = generate(cfg, n_scenes, seed, split, progress=progress)
     save(data, path, {"world": cfg.to_dict(), "seed": seed, "split": split, "n_scenes": n_scenes})
     return data
@@ -162,9 +164,14 @@ def main(argv=None) -> int:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.out.suffix != ".npz":
         parser.error(f"--out must end in .npz, got {args.out}")
+    for flag, path in (("--out", args.out), ("--plot", args.plot)):
+        if path is not None and (path.is_dir() or not path.resolve().parent.is_dir()):
+            parser.error(f"{flag} {path}: " + ("is a folder" if path.is_dir() else "its folder does not exist"))
+    if args.plot is not None and args.plot.suffix != ".png":
+        parser.error(f"--plot must end in .png, got {args.plot}")
     try:
         cfg = WorldConfig.from_dict(json.loads(args.config.read_text())) if args.config else WorldConfig()
-    except (OSError, json.JSONDecodeError, TypeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, AttributeError) as err:
         parser.error(f"--config {args.config}: {err}")
     except ConfigError as err:
         parser.error(str(err))

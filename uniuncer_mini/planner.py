@@ -1,0 +1,141 @@
+"""The planner every perception-based row shares, and the perception it reads.
+
+Perception is a dict of tensors, whoever made it (the BEV decoders of model.MiniSparseDrive, or
+`dataset_perception` straight from the dataset for the instrument rows):
+
+    map_points     (B, M, 20, 2)  vertices (m)          map_prob   (B, M, MAP_CLASSES + 1), last = no object
+    agent_vertices (B, A, 5, 2)   4 corners + centre    agent_prob (B, A, AGENT_CLASSES + 1)
+    agent_velocity (B, A, 2)      m/s
+    map_b, agent_b (B, N, V, 2)   Laplace scales, where a branch has them (V: the vertices of agent_b)
+    map_query, agent_query (B, N, d)  decoder features, learned perception only
+
+Each element becomes one token (an MLP of its geometry, class probabilities and velocity, plus its
+decoder feature where there is one). Elements more likely "no object" than not are masked out of
+every attention. With s_uncer / d_uncer the branch's tokens go through the paper's fusion module
+(their b with their vertices); with uncer_gate the gate, pooled over the uncertainty-aware tokens,
+weighs the history. An ego query (ego-status history) attends to the tokens (and the temporal
+features, where the planner has them) and scores 3 commands x K modes x 6 waypoints, each the
+constant-velocity extrapolation of the ego status plus an anchor plus a predicted offset.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .baselines import constant_velocity
+from .fusion import UncertaintyFusion
+from .gate import UncertaintyGate
+from .observe import N_FUT, N_HIST
+
+MAP_CLASSES, AGENT_CLASSES = 4, 5
+N_MAP_POINTS, N_BOX_VERTICES = 20, 5
+STATUS_FEATURES = 8
+STATUS_UNIT = torch.tensor([1, 1, 1, 1, 10.0, 10.0, 3.0, 3.0])  # ego status inputs / this: velocities, accelerations ~1
+POSITION_UNIT, VELOCITY_UNIT = 10.0, 10.0                        # metres, m/s: token inputs ~1
+PERCEPTION_SOURCES = ("learned", "ground_truth", "sensor")
+
+
+def decoder(d: int, heads: int, layers: int) -> nn.TransformerDecoder:
+    layer = nn.TransformerDecoderLayer(d, heads, 2 * d, dropout=0.0, batch_first=True)
+    return nn.TransformerDecoder(layer, layers)
+
+
+def mlp(n_in: int, d: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, d), nn.ReLU(), nn.Linear(d, d))
+
+
+def one_hot_prob(cls: torch.Tensor, n_classes: int) -> torch.Tensor:
+    """(B, N) class with -1 padding -> (B, N, n_classes + 1) probabilities, padding = "no object"."""
+    return F.one_hot(torch.where(cls >= 0, cls.long(), n_classes), n_classes + 1).float()
+
+
+def dataset_perception(batch: dict, source: str, with_scale: bool = False) -> dict:
+    """The perception an instrument row sees, straight from the dataset: "ground_truth" (the true
+    values of what the heads are trained to output) or "sensor" (the vertices as the sensor
+    rendered them; classes and velocities as they are, the sensor adds no noise to them); with
+    with_scale also the world's true b of every vertex."""
+    if source not in PERCEPTION_SOURCES[1:]:
+        raise ValueError(f"source must be one of {PERCEPTION_SOURCES[1:]}, got {source!r}")
+    noisy = source == "sensor"
+    out = {"map_points": batch["map_noisy" if noisy else "map_points"], "map_prob": one_hot_prob(batch["map_class"], MAP_CLASSES),
+           "agent_vertices": batch["agent_noisy" if noisy else "agent_vertices"],
+           "agent_prob": one_hot_prob(batch["agent_class"], AGENT_CLASSES), "agent_velocity": batch["agent_velocity"]}
+    if with_scale:
+        out.update(map_b=batch["map_scale"], agent_b=batch["agent_scale"])
+    return out
+
+
+class Planner(nn.Module):
+    def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
+                 fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate_target: str | None = None,
+                 gate_bias: float = 0.0, temporal: bool = True):
+        """anchors: (3 commands, K, 6, 2) k-means of how training experts depart from constant
+        velocity (train.planning_anchors); fusion_branches: "map", "agent" (s_uncer, d_uncer);
+        gate_target: None (no gate), "temporal" or "ego"; temporal: the planner gets temporal features."""
+        super().__init__()
+        self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
+        self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
+        self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
+        self.fusion = UncertaintyFusion(d, fusion_branches, heads, fusion_input) if fusion_branches else None
+        self.gate = UncertaintyGate(d, N_HIST, gate_target, STATUS_FEATURES, gate_bias) if gate_target else None
+        self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02) if temporal else None
+        self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
+        self.ego_status = mlp(N_HIST * STATUS_FEATURES, d)
+        self.decoder = decoder(d, heads, layers)
+        self.register_buffer("anchors", anchors.float().clone())
+        self.anchor_embedding = mlp(N_FUT * 2, d)
+        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, N_FUT * 2 + 1))
+
+    def tokens(self, p: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(map tokens, map keep mask, agent tokens, agent keep mask), fused where the planner has fusion."""
+        map_in = torch.cat([p["map_points"].flatten(-2) / POSITION_UNIT, p["map_prob"]], -1)
+        agent_in = torch.cat([p["agent_vertices"].flatten(-2) / POSITION_UNIT, p["agent_prob"],
+                              p["agent_velocity"] / VELOCITY_UNIT], -1)
+        map_t, agent_t = self.map_token(map_in.detach()), self.agent_token(agent_in.detach())
+        if "map_query" in p:
+            map_t, agent_t = map_t + p["map_query"], agent_t + p["agent_query"]
+        map_keep, agent_keep = p["map_prob"][..., -1] < 0.5, p["agent_prob"][..., -1] < 0.5
+        if self.fusion is not None:
+            if "map" in self.fusion.attention:
+                map_t = self.fusion("map", map_t, p["map_points"], p["map_b"], map_keep)
+            if "agent" in self.fusion.attention:
+                k = p["agent_b"].shape[-2]  # 5 vertices, or the centre only
+                agent_t = self.fusion("agent", agent_t, p["agent_vertices"][..., -k:, :], p["agent_b"], agent_keep)
+        return map_t, map_keep, agent_t, agent_keep
+
+    def forward(self, perception: dict, ego_status: torch.Tensor, temporal: torch.Tensor | None = None) -> dict:
+        """perception (module docstring), ego_status (B, 4, 8), temporal (B, N_tq, T, d) or None ->
+        trajectories (B, 3, K, 6, 2), mode_logits (B, 3, K), gate, prior (B, 6, 2)."""
+        map_t, map_keep, agent_t, agent_keep = self.tokens(perception)
+        B = len(map_t)
+        gate = None
+        if self.gate is not None:
+            gate = self.gate(torch.cat([map_t, agent_t], 1), torch.cat([map_keep, agent_keep], 1))
+            if self.gate.target == "temporal":
+                temporal = UncertaintyGate.apply(gate, temporal)
+            else:
+                ego_status = UncertaintyGate.apply(gate, ego_status)
+        memory = [agent_t, map_t, self.empty_token.expand(B, -1, -1)]
+        keep = [agent_keep, map_keep, agent_keep.new_ones(B, 1)]
+        if temporal is not None:
+            temporal = (temporal + self.time_embedding[None, None]).flatten(1, 2)
+            memory.append(temporal)
+            keep.append(agent_keep.new_ones(temporal.shape[:2]))
+        status = self.ego_status((ego_status / STATUS_UNIT).flatten(1))
+        ego = self.decoder(self.ego_query.expand(B, -1, -1) + status[:, None], torch.cat(memory, 1),
+                           memory_key_padding_mask=~torch.cat(keep, 1))[:, 0]
+        # the status embedding also goes straight to the modes: kinematics should not have to
+        # survive three normalised attention layers
+        modes = (ego + status)[:, None, None] + self.anchor_embedding(self.anchors.flatten(-2) / POSITION_UNIT)[None]
+        head = self.mode_head(modes)                                     # (B, 3, K, 13)
+        prior = constant_velocity(ego_status)                            # (B, 6, 2), from the (gated) status
+        trajectories = prior[:, None, None] + self.anchors[None] + head[..., :-1].unflatten(-1, (N_FUT, 2))
+        return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
+
+
+def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
+    """(B, 6, 2): the highest-scoring mode among those of the given command."""
+    i = torch.arange(len(command))
+    traj, logits = out["trajectories"][i, command.long()], out["mode_logits"][i, command.long()]
+    return traj[i, logits.argmax(-1)]
