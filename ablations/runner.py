@@ -26,7 +26,7 @@ from tqdm import tqdm
 from uniuncer_mini.files import write_json
 from uniuncer_mini.runconfig import RunConfig
 
-from .grid import Grid, Row
+from .grid import Grid
 
 NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_train_and_evaluate.py"
 NOTEBOOK_FLAGS = {"s_uncer": "S_UNCER", "d_uncer": "D_UNCER", "uncer_gate": "UNCER_GATE", "gate_target": "GATE_TARGET"}
@@ -176,8 +176,9 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
     with sweep_lock(out):
         write_json(out / "sweep.json", {**sweep_info, "grid": grid.to_dict()})
         todo = [r for r in runs if not is_complete(r)]
-        # the learned rows take longest: start them first, so the cheap ones fill the gaps at the end
-        todo.sort(key=lambda r: not (r.config.planner == "sparsedrive" and r.config.perception == "learned"))
+        # seed by seed, so an interrupted sweep has whole tables for its first seeds; within a seed
+        # the learned rows (the longest) first, so the cheap ones fill the gaps
+        todo.sort(key=lambda r: (r.seed, not (r.config.planner == "sparsedrive" and r.config.perception == "learned")))
         skipped = len(runs) - len(todo)
         print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run on {workers} workers")
         failures = []

@@ -54,21 +54,24 @@ tour = first_scenes(generate(cfg, SCENE + 1, SEED, progress=False), SCENE + 1)[S
 
 # %% [markdown]
 # ## 1 · A scene in BEV
-# Lane dividers (dashed orange), road boundaries (black), pedestrian crossings (purple), the
-# drivable area (grey). Agents are boxes with a heading tick and their 3 s future; the ego is the
+# Lane dividers (dashed orange), road boundaries (black), pedestrian crossings (purple), stop
+# lines whose light is red or yellow (red), the drivable area (grey). Agents are boxes with a heading tick and their 3 s future; the ego is the
 # gold box, its 1.5 s history in black and the expert's 3 s future in orange.
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(10, 5))
 draw_scene(axes[0], tour, cfg, title="ground truth")
-draw_scene(axes[1], tour, cfg, noisy=True, title="map as rendered (red x: worn paint, no evidence)")
+draw_scene(axes[1], tour, cfg, noisy=True, title="map as rendered (red x: worn paint, faint evidence)")
 axes[0].legend(fontsize=7, loc="lower left");
 
 # %% [markdown]
 # ## 2 · What the sensor returns
 # The model never sees the labels, only this raster: map channels for the current frame, and
 # agents for the current and three past frames, all in the current ego frame (ego-motion
-# compensated). Vehicles show only the sides that face the ego, plus a blob at their centre.
+# compensated). Every vertex leaves evidence whose intensity fades as its noise scale grows: the
+# sides of a vehicle that face the ego are bright, its far sides faint, occluded parts and worn
+# paint fainter still; a blob marks each centre. Stop lines appear in channel 3 while their light
+# is red or yellow.
 
 # %%
 fig, axes = plt.subplots(3, 4, figsize=(11, 8.5))
@@ -85,7 +88,8 @@ pd.DataFrame([(k, s, m) for k, (s, m) in ARRAYS.items()], columns=["array", "sha
 # ## 3 · Where the noise comes from
 # Each rendered vertex is drawn from a Laplace distribution around the true one, with a scale `b`
 # per vertex and axis that the dataset stores. `b` grows with range, is multiplied up where the
-# ray from the ego is blocked by another agent, and again on the far corners of a vehicle.
+# ray from the ego is blocked by another agent, and again on the far corners of a vehicle (of a
+# body at least 2 pixels wide: a pedestrian is one blob). `WorldConfig.noise_mult` scales it all.
 
 # %%
 data = generate(cfg, N_STATS, SEED, progress=False)

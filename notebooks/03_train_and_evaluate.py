@@ -82,16 +82,21 @@ print(f"{metrics['run_id']}: {metrics['total_s']:.0f} s, metrics in {run_dir / '
 # %% [markdown]
 # ## Training curves
 # Each loss term with its weight applied (see `uniuncer_mini.losses`), and the validation L2 that
-# selects the best checkpoint.
+# selects the best checkpoint. Stage 1 trains the whole model on all its losses; after the dotted
+# line, stage 2 trains the planner alone on the frozen perception, over more scenes (planning
+# terms only).
 
 # %%
 if (run_dir / "log.csv").exists():
     log = pd.read_csv(run_dir / "log.csv")
-    terms = [c for c in log.columns if c not in ("epoch", "step", "lr", "loss", "val_l2_avg", "seconds")]
+    terms = [c for c in log.columns if c not in ("epoch", "stage", "step", "lr", "loss", "val_l2_avg", "seconds")]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 3.5))
     log.plot(x="epoch", y=terms + ["loss"], ax=ax0, logy=True, title="training loss terms (weighted)")
     ax0.legend(fontsize=7, ncol=3)
     log.plot(x="epoch", y="val_l2_avg", ax=ax1, marker="o", title="validation L2 avg (m, ST-P3)", legend=False)
+    if (log["stage"] == 2).any():
+        for ax in (ax0, ax1):
+            ax.axvline(log.loc[log["stage"] == 2, "epoch"].min() - 0.5, color="k", ls=":", lw=1)
     fig.tight_layout()
     plt.show()
 else:

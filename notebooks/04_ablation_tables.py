@@ -22,7 +22,7 @@
 # paper's: does each module move the metrics the way the paper says?
 
 # %% tags=["parameters"]
-SWEEP = "../results/reference/nuscenes_ablation"  # a sweep folder (relative to this notebook)
+SWEEP = "../results/reference/main"  # a sweep folder (relative to this notebook)
 COMPARE_WITH = ""  # another sweep folder to compare with cell by cell, empty for none
 
 # %%

@@ -31,6 +31,15 @@ def test_notebook_runs(name, tmp_path):
     _execute(name, parameters, tmp_path / f"{name}.ipynb")
     executed = jupytext.read(tmp_path / f"{name}.ipynb")
     assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
+    if name == "03_train_and_evaluate":  # the notebook and the command line give the same numbers
+        import json
+
+        from uniuncer_mini import run
+        argv = ["--preset", "smoke", "--s-uncer", "--d-uncer", "--uncer-gate", "--out", str(tmp_path / "cli"), "--quiet"]
+        assert run.main(argv) == 0
+        nb, cli = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("run", "cli"))
+        assert {k: v for k, v in nb.items() if k.startswith(("l2", "col"))} == \
+               {k: v for k, v in cli.items() if k.startswith(("l2", "col"))}
 
 
 @pytest.mark.parametrize("name, parameters, message", [
@@ -44,18 +53,6 @@ def test_notebook_rejects_bad_parameter(name, parameters, message, tmp_path):
         _execute(name, {**parameters, "OUT": str(tmp_path / "never")} if name.startswith("03") else parameters,
                  tmp_path / "bad.ipynb")
     assert not (tmp_path / "never").exists()
-
-
-def test_notebook_03_gives_the_cli_numbers(tmp_path):
-    import json
-
-    from uniuncer_mini import run
-    _execute("03_train_and_evaluate", {"PRESET": "smoke", "OUT": str(tmp_path / "nb"), "PROGRESS": False,
-                                       "SHOW_SCENES": 0, "SEED": 3}, tmp_path / "nb.ipynb")
-    assert run.main(["--preset", "smoke", "--seed", "3", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
-    nb, cli = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("nb", "cli"))
-    assert {k: v for k, v in nb.items() if k.startswith(("l2", "col"))} == \
-           {k: v for k, v in cli.items() if k.startswith(("l2", "col"))}
 
 
 def test_every_notebook_has_a_smoke_run():
@@ -74,7 +71,7 @@ def test_papermill_parses_every_parameter(name, tmp_path):
 
 def test_committed_reference_notebooks_have_no_outputs():
     import nbformat
-    for path in sorted((NOTEBOOKS.parent / "results" / "reference").glob("*/runs/*/notebook.ipynb")):
+    for path in sorted((NOTEBOOKS.parent / "results" / "reference").glob("**/runs/*/notebook.ipynb")):
         nb = nbformat.read(path, as_version=4)
         assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code"), path
 
@@ -85,7 +82,7 @@ def test_a_jupytext_round_trip_leaves_every_notebook_byte_identical():
     for path in sorted(NOTEBOOKS.glob("*.py")):
         assert jupytext.writes(jupytext.read(path), fmt="py:percent") == path.read_text(), path.name
         header = path.read_text().split("# ---", 2)[1]
-        assert "jupytext_version" not in header and "display_name: Python 3 (ipykernel)" in header, path.name
+        assert "jupytext_version:" not in header and "display_name: Python 3 (ipykernel)" in header, path.name
 
 
 def test_the_environment_opens_notebooks_as_notebooks():

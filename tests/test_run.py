@@ -37,7 +37,9 @@ def test_smoke_loss_decreases_and_both_stages_are_logged(full_run):
     log = pd.read_csv(full_run[2] / "log.csv")
     assert list(log["stage"]) == [1, 1, 1, 1, 2]                # 4 joint epochs, then the planner alone
     joint = log[log["stage"] == 1]
-    assert joint["loss"].iloc[-1] < 0.8 * joint["loss"].iloc[0]
+    assert joint["loss"].iloc[-1] < joint["loss"].iloc[0]
+    for term in ("map_reg", "plan_reg"):                         # the largest perception and planning terms
+        assert joint[term].iloc[-1] < 0.8 * joint[term].iloc[0], term
     assert log.loc[log["stage"] == 2, "map_reg"].isna().all()   # the planner stage has planning terms only
     assert log.loc[log["stage"] == 2, "plan_reg"].notna().all()
 

@@ -26,9 +26,9 @@ DEVICES = ("cpu", "cuda")
 # Data and schedule of each preset. The test scenes are the same for every row and seed of a
 # preset (data_seed), so rows can be compared paired, scene by scene.
 PRESETS = {
-    "smoke": dict(train_scenes=48, planner_scenes=64, val_scenes=16, test_scenes=24, epochs=2, planner_epochs=1,
+    "smoke": dict(train_scenes=48, planner_scenes=48, val_scenes=16, test_scenes=24, epochs=2, planner_epochs=1,
                   batch_size=16, lr=2e-3),
-    "quick": dict(train_scenes=1000, planner_scenes=3000, val_scenes=200, test_scenes=500, epochs=8, planner_epochs=6,
+    "quick": dict(train_scenes=1000, planner_scenes=2000, val_scenes=200, test_scenes=500, epochs=8, planner_epochs=4,
                   batch_size=32, lr=2e-3),
     "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=6,
                   batch_size=32, lr=2e-3),
