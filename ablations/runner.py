@@ -110,9 +110,15 @@ def sweep_kernel(folder: Path) -> str:
     """Name of a kernelspec for the interpreter that runs the sweep, put first on JUPYTER_PATH, so
     the notebooks run here whatever "python3" kernelspec comes earlier on the user's path."""
     spec = folder / "kernels" / KERNEL
-    spec.mkdir(parents=True, exist_ok=True)
-    write_json(spec / "kernel.json", {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
-                                      "display_name": f"uniuncer-mini sweep ({sys.executable})", "language": "python"})
+    content = {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+               "display_name": f"uniuncer-mini sweep ({sys.executable})", "language": "python"}
+    try:
+        current = json.loads((spec / "kernel.json").read_text())
+    except (OSError, ValueError):
+        current = None
+    if current != content:  # written once (by the runner, before its workers start), not by each worker
+        spec.mkdir(parents=True, exist_ok=True)
+        write_json(spec / "kernel.json", content)
     path = [p for p in os.environ.get("JUPYTER_PATH", "").split(os.pathsep) if p and p != str(folder)]
     os.environ["JUPYTER_PATH"] = os.pathsep.join([str(folder), *path])
     return KERNEL
@@ -184,6 +190,7 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         failures = []
         if todo:
             prepare_worlds(todo)
+            sweep_kernel(out.resolve() / ".kernel")
             os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"  # one thread per worker's kernel
             bar = tqdm(total=len(todo), desc="runs", unit="run")
             with ProcessPoolExecutor(workers) as pool:
