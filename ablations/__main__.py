@@ -3,6 +3,7 @@
     python -m ablations run GRID --preset P --seeds 0 1 2 --workers N --out results/NAME
     python -m ablations tables results/NAME
     python -m ablations compare results/A results/B      (or: compare results/A paper)
+    python -m ablations hard-split results/NAME          (score runs made before the hard split on it)
     python -m ablations grids                            (list the grids)
 
 Bad arguments (unknown grid, preset or flag, a malformed grid file) give one message and exit
@@ -19,7 +20,7 @@ from uniuncer_mini.config import ConfigError
 from uniuncer_mini.runconfig import PRESETS
 
 from .grid import available, load_grid
-from .runner import SweepLocked, plan_runs, run_sweep
+from .runner import SweepLocked, plan_runs, run_sweep, runs_without_hard_split, score_hard_splits
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,8 +39,31 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("a", type=Path)
     c.add_argument("b", help="a second sweep folder, or 'paper'")
     c.add_argument("--out", type=Path, help="where to write the comparison (default: A/tables/)")
+    h = sub.add_parser("hard-split", help="score the finished runs of a sweep on the hard split where they were "
+                                          "not (made before it existed), then compile its tables")
+    h.add_argument("sweep", type=Path)
     sub.add_parser("grids", help="list the grids")
     return p
+
+
+def _hard_split(args, parser) -> int:
+    if not (args.sweep / "sweep.json").is_file():
+        parser.error(f"{args.sweep}: not a sweep folder (no sweep.json)")
+    try:
+        folders = runs_without_hard_split(args.sweep)
+    except ConfigError as err:
+        parser.error(str(err))
+    try:
+        score_hard_splits(args.sweep, folders)
+    except SweepLocked as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from uniuncer_mini.tables import compile_tables
+    written = compile_tables(args.sweep)
+    print(f"{len(folders)} run(s) scored on the hard split")
+    if "tab4_hard" in written:
+        print(written["tab4_hard"]["markdown"])
+    return 0
 
 
 def _run(args, parser) -> int:
@@ -64,8 +88,9 @@ def _run(args, parser) -> int:
     from uniuncer_mini.tables import compile_tables
     try:
         written = compile_tables(out)
-        print(written["tab1" if (grid.paper or "").startswith("tab1") else "tab4"]["markdown"])
-        for extra in ("ladder", "pairs"):
+        main_table = "tab1" if (grid.paper or "").startswith("tab1") else "tab4"
+        print(written[main_table]["markdown"])
+        for extra in (main_table + "_hard", "ladder", "pairs"):
             if extra in written:
                 print(written[extra]["markdown"])
         print(f"tables in {out / 'tables'}")
@@ -100,6 +125,8 @@ def main(argv=None) -> int:
         return 0
     if args.command == "run":
         return _run(args, parser)
+    if args.command == "hard-split":
+        return _hard_split(args, parser)
     from uniuncer_mini.tables import TableError, compare, compile_tables
     if getattr(args, "out", None) is not None and args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out}: exists and is not a folder")

@@ -23,7 +23,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from uniuncer_mini.config import ConfigError
 from uniuncer_mini.files import write_json
+from uniuncer_mini.metrics import HARD_PREFIX
+from uniuncer_mini.run import score_hard_split
 from uniuncer_mini.runconfig import RunConfig
 
 from .grid import Grid
@@ -203,3 +206,29 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
                         failures.append(result)
             bar.close()
     return failures
+
+
+def runs_without_hard_split(out: Path) -> list[Path]:
+    """Finished run folders of a sweep that were not scored on the hard split; ConfigError naming
+    the first that cannot be (no checkpoint: checkpoints are not committed, rerun it)."""
+    todo = []
+    for folder in sorted((out / "runs").glob("*__seed*")):
+        try:
+            metrics = json.loads((folder / "metrics.json").read_text())
+            planner = json.loads((folder / "config.json").read_text()).get("planner")
+        except (OSError, ValueError):
+            continue  # not finished: `run` redoes it, and then scores it on the hard split
+        if HARD_PREFIX + "l2_avg" in metrics:
+            continue
+        if planner != "constant_velocity" and not (folder / "best.pt").exists():
+            raise ConfigError(f"{folder}: no best.pt to score on the hard split (checkpoints are not committed); "
+                              "rerun the sweep to make it")
+        todo.append(folder)
+    return todo
+
+
+def score_hard_splits(out: Path, folders: list[Path]):
+    """Score the run folders on the hard split, one after the other, under the sweep's lock."""
+    with sweep_lock(out):
+        for folder in tqdm(folders, desc="hard split", unit="run"):
+            score_hard_split(folder)

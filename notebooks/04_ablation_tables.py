@@ -47,9 +47,14 @@ print(f"{info['grid']['name']}: {len(runs)} finished runs, seeds {info['seeds']}
 
 # %% [markdown]
 # ## The ablation (Tab. 4 layout) and the main comparison (Tab. 1 layout)
+# Each run is scored on two held-out test sets: stage1 scenes (the nuScenes-like split) and the
+# hard split of stage2 scenes, where the sensor adds phantoms, duplicates and smears and more
+# noise: where the paper expects knowing one's uncertainty to matter most. The `_hard` tables are
+# the second block (sweeps made before the hard split existed get it from
+# `python -m ablations hard-split SWEEP`).
 
 # %%
-for name in ("tab4", "tab1", "tab5", "uncertainty"):
+for name in ("tab4", "tab4_hard", "tab1", "tab1_hard", "tab5", "uncertainty", "uncertainty_hard"):
     if name in written:
         display(Markdown(f"### {name}\n" + written[name]["markdown"]))
 
@@ -109,6 +114,44 @@ plt.show()
 for name in ("ladder", "pairs"):
     if name in written:
         display(Markdown(f"### {name}\n" + written[name]["markdown"]))
+
+# %% [markdown]
+# ## Knowing b as the noise grows
+# Where the grid sets the sensor's noise level row by row (grid `noise_sweep`:
+# `world = { noise_mult = ... }`): the instrument planner on the sensor's vertices, with and
+# without the world's true b, against the noise multiplier (mean ± s.d. over seeds), the planner on
+# ground truth as a line; and below, the change the true b brings (the pairs table's interval).
+# Where the two curves part is where knowing one's uncertainty starts to pay.
+
+# %%
+noisy = [r for r in rows if "noise_mult" in r["config"].get("world", {}) and r["name"] in present]
+if noisy:
+    pairs = written["pairs"]["numeric"] if "pairs" in written else pd.DataFrame()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for j, metric in enumerate(("l2_avg", "col_avg")):
+        for with_b, colour in ((False, "tab:blue"), (True, "tab:red")):
+            chosen = [r for r in noisy if bool(r["config"].get("s_uncer") or r["config"].get("d_uncer")) == with_b]
+            mult = [r["config"]["world"]["noise_mult"] for r in chosen]
+            values = [runs.loc[runs["row"] == r["name"], metric] for r in chosen]
+            axes[0, j].errorbar(mult, [v.mean() for v in values], yerr=[v.std(ddof=1) if len(v) > 1 else 0 for v in values],
+                                marker="o", capsize=3, color=colour, label="sensor + true b" if with_b else "sensor")
+            if with_b and not pairs.empty:
+                rel = pairs.reindex([r["label"] for r in chosen]).drop(columns="versus").astype(float)
+                axes[1, j].errorbar(mult, rel[f"d_{metric}"], yerr=[rel[f"d_{metric}"] - rel[f"d_{metric}_lo"],
+                                                                     rel[f"d_{metric}_hi"] - rel[f"d_{metric}"]],
+                                    marker="o", capsize=3, color=colour)
+        if "gt_perception" in present:
+            axes[0, j].axhline(runs.loc[runs["row"] == "gt_perception", metric].mean(), color="k", ls="--",
+                               lw=1, label="ground truth")
+        axes[0, j].set(title=metric + (" (m)" if metric.startswith("l2") else " (%)"), ylabel=metric)
+        axes[0, j].legend(fontsize=8)
+        axes[1, j].axhline(0, color="0.5", lw=1)
+        axes[1, j].set(title=f"true b vs none: change of {metric} (%, 95 % interval)", xlabel="noise multiplier",
+                       ylabel="change (%)")
+    fig.tight_layout()
+    plt.show()
+else:
+    print("this grid does not vary the sensor's noise (no row sets world.noise_mult)")
 
 # %% [markdown]
 # ## Against the paper

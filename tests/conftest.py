@@ -28,9 +28,10 @@ ROWS = [{"name": "baseline", "label": "Baseline", "config": {}, "paper_row": "Sp
         {"name": "d_uncer", "label": "+D-Uncer", "config": {"d_uncer": True}, "paper_row": "+D-Uncer", "context": False}]
 
 
-def make_sweep(folder, l2_by_row, scenes=50, col_step=None, rows=ROWS):
+def make_sweep(folder, l2_by_row, scenes=50, col_step=None, rows=ROWS, hard=None):
     """A sweep whose runs have per-step L2 constant over steps and scenes (so l2_* = the value) and
-    no collisions unless col_step = {row: step index that collides in every scene}."""
+    no collisions unless col_step = {row: step index that collides in every scene}; with hard = {row:
+    factor}, the runs were also scored on a hard split whose L2 is factor x the value (no collisions)."""
     write_json(folder / "sweep.json", {"preset": "smoke", "seeds": [0, 1],
                                        "grid": {"name": "t", "title": "T", "paper": "tab4_nuscenes_ablation.csv",
                                                 "rows": rows}})
@@ -41,12 +42,18 @@ def make_sweep(folder, l2_by_row, scenes=50, col_step=None, rows=ROWS):
             collision = np.zeros((scenes, 6), bool)
             if col_step and row in col_step:
                 collision[:, col_step[row]] = True
-            np.savez(run / "per_scene.npz", l2=np.full((scenes, 6), value), collision=collision,
-                     expert_collision=np.zeros((scenes, 6), bool))
+            arrays = dict(l2=np.full((scenes, 6), value), collision=collision, expert_collision=np.zeros((scenes, 6), bool))
             col = 100 * collision.mean(0)
             metrics = {f"l2_{h}": value for h in ("1s", "2s", "3s", "avg")}
             metrics.update({f"l2_{h}_step": value for h in ("1s", "2s", "3s", "avg")})
             metrics.update({f"col_{h}{s}": 0.0 for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")})
             metrics.update(col_avg=float(np.mean([col[:h].mean() for h in (2, 4, 6)])), params_m=1.0, fps=100.0 + seed,
                            test_scenes=scenes)
+            if hard is not None:
+                factor = hard[row]
+                arrays.update(hard_l2=np.full((scenes, 6), factor * value), hard_collision=np.zeros((scenes, 6), bool),
+                              hard_expert_collision=np.zeros((scenes, 6), bool))
+                metrics.update({f"hard_l2_{h}": factor * value for h in ("1s", "2s", "3s", "avg")},
+                               **{f"hard_col_{h}": 0.0 for h in ("1s", "2s", "3s", "avg")}, hard_test_scenes=scenes)
+            np.savez(run / "per_scene.npz", **arrays)
             write_json(run / "metrics.json", metrics)

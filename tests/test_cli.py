@@ -21,7 +21,13 @@ def files(tmp_path):
     not_object.write_text("[1, 2]")
     bad_world = tmp_path / "world.json"
     bad_world.write_text(json.dumps({"noise_mult": -1}))
-    return {"tmp": tmp_path, "existing": existing, "binary": binary, "list": not_object, "bad_world": bad_world}
+    no_checkpoint = tmp_path / "sweep" / "runs" / "baseline__seed0"     # a finished run whose best.pt is gone
+    no_checkpoint.mkdir(parents=True)
+    (tmp_path / "sweep" / "sweep.json").write_text("{}")
+    (no_checkpoint / "config.json").write_text(json.dumps({"planner": "sparsedrive"}))
+    (no_checkpoint / "metrics.json").write_text(json.dumps({"l2_avg": 1.0}))
+    return {"tmp": tmp_path, "existing": existing, "binary": binary, "list": not_object, "bad_world": bad_world,
+            "sweep": tmp_path / "sweep"}
 
 
 def _cases(f):
@@ -44,6 +50,8 @@ def _cases(f):
         (ablations_cli.main, ["tables", str(f["existing"])], "not a sweep folder"),
         (ablations_cli.main, ["tables", str(t / "missing")], "not a sweep folder"),
         (ablations_cli.main, ["compare", str(t / "missing"), "paper"], "not a sweep folder"),
+        (ablations_cli.main, ["hard-split", str(t / "missing")], "not a sweep folder"),
+        (ablations_cli.main, ["hard-split", str(f["sweep"])], "no best.pt"),
     ]
 
 

@@ -10,9 +10,10 @@ from uniuncer_mini.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.gate import UncertaintyGate
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.matching import match, vertex_cost
-from uniuncer_mini.model import CURRENT_CHANNELS, DYNAMIC_CHANNELS, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices
+from uniuncer_mini.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch, InstrumentPlanner,
+                                 MiniSparseDrive, ModelConfig, box_vertices)
 from uniuncer_mini.planner import dataset_perception
-from uniuncer_mini.train import planning_anchors, to_batch
+from uniuncer_mini.train import planner_input_cache, planning_anchors, to_batch
 from uniuncer_mini.world import generate
 
 
@@ -24,7 +25,8 @@ def scenes():
 def _model(scenes, **flags):
     torch.manual_seed(0)
     anchors = planning_anchors(scenes, 6, 0)
-    return MiniSparseDrive(ModelConfig(**flags), anchors).eval()
+    model = MiniSparseDrive if flags.get("perception", "learned") == "learned" else InstrumentPlanner
+    return model(ModelConfig(**flags), anchors).eval()
 
 
 def test_gate_shapes_range_and_bias():
@@ -195,3 +197,36 @@ def test_the_planner_ignores_padding_slots(scenes):
     altered["map_points"][batch["map_class"] < 0] = -99.0
     with torch.no_grad():
         torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])
+
+
+def test_agent_patches_are_the_raster_pixels_around_the_centre():
+    """With the centre on a pixel centre, the bilinear patch is exactly the raster's pixels around
+    it (rows along x, columns along y), read directly by index; outside the raster it is 0."""
+    patch = AgentPatch(d=8)
+    cfg = WorldConfig()
+    raster = torch.rand(2, 12, *cfg.grid_shape)
+    i, j = torch.tensor([[30, 5], [12, 40]]), torch.tensor([[20, 60], [33, 2]])   # (B, A) pixel indices
+    centre = torch.stack([cfg.bev_x[0] + (i + 0.5) * cfg.resolution, cfg.bev_y[0] + (j + 0.5) * cfg.resolution], -1)
+    patches = patch.patches(raster, centre.float())                   # (B * A, C, P, P)
+    half = AgentPatch.PATCH // 2
+    padded = torch.nn.functional.pad(raster[:, MOTION_CHANNELS], (half, half, half, half))
+    for b, a in itertools.product(range(2), range(2)):
+        expected = padded[b, :, i[b, a]:i[b, a] + 2 * half + 1, j[b, a]:j[b, a] + 2 * half + 1]
+        torch.testing.assert_close(patches[b * 2 + a], expected)
+
+
+@pytest.mark.parametrize("flags", [{}, {"s_uncer": True, "d_uncer": True, "uncertainty_source": "oracle"},
+                                   {"perception": "sensor", "d_uncer": True}])
+def test_planner_input_cache_is_what_the_forward_pass_feeds_the_planner(scenes, flags):
+    """The planner stage's cache (planner_inputs, no matching or planner unless oracle b needs
+    matching) holds exactly the inputs the whole forward pass gives the planner."""
+    model = _model(scenes, **flags)
+    cache = planner_input_cache(model, scenes, batch_size=4)
+    with torch.no_grad():
+        full = model(to_batch(scenes, slice(0, len(scenes["raster"]))))["planner_inputs"]
+
+    def tensors(inputs):
+        return {k: v for k, v in inputs.items() if k != "perception"} | inputs["perception"]
+    assert tensors(cache).keys() == tensors(full).keys()
+    for key, value in tensors(full).items():
+        torch.testing.assert_close(tensors(cache)[key], value, msg=key)

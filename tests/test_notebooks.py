@@ -14,6 +14,8 @@ SMOKE = {
     "03_train_and_evaluate": {"S_UNCER": True, "D_UNCER": True, "UNCER_GATE": True, "PRESET": "smoke",
                               "OUT": "{tmp}/run", "PROGRESS": False, "SHOW_SCENES": 2},
     "04_ablation_tables": {"SWEEP": "{tmp}/sweep"},
+    "05_uncertainty_analysis": {"RUN_DIR": "", "BASELINE_DIR": "", "PRESET": "smoke", "OUT": "{tmp}/models",
+                                "SCENES": 24, "SHOW": 2},
 }
 
 
@@ -42,11 +44,29 @@ def test_notebook_runs(name, tmp_path):
                {k: v for k, v in cli.items() if k.startswith(("l2", "col"))}
 
 
+def test_the_tables_notebook_draws_a_noise_sweep(tmp_path):
+    rows = [{"name": "gt_perception", "label": "Ground truth", "config": {"perception": "ground_truth"}, "context": True}]
+    for mult in (0.0, 1.0, 2.0):
+        world = {"world": {"noise_mult": mult}}
+        rows += [{"name": f"sensor_x{mult:g}", "label": f"Sensor x{mult:g}", "config": {"perception": "sensor", **world}},
+                 {"name": f"sensor_b_x{mult:g}", "label": f"Sensor + b x{mult:g}",
+                  "config": {"perception": "sensor", "s_uncer": True, **world}, "versus": f"sensor_x{mult:g}"}]
+    l2 = {"gt_perception": [0.5, 0.5]}
+    for mult in (0.0, 1.0, 2.0):
+        l2 |= {f"sensor_x{mult:g}": [0.5 + 0.1 * mult] * 2, f"sensor_b_x{mult:g}": [0.5 + 0.05 * mult] * 2}
+    make_sweep(tmp_path / "sweep", l2, rows=rows)
+    _execute("04_ablation_tables", {"SWEEP": str(tmp_path / "sweep")}, tmp_path / "out.ipynb")
+    executed = jupytext.read(tmp_path / "out.ipynb")
+    cell = next(c for c in executed.cells if c.cell_type == "code" and "noisy = [" in c.source)
+    assert any(o.get("data", {}).get("image/png") for o in cell.outputs)
+
+
 @pytest.mark.parametrize("name, parameters, message", [
     ("01_synthetic_world", {"N_STATS": "many"}, "N_STATS"),
     ("03_train_and_evaluate", {"S_UNCER": "true"}, "s_uncer"),
     ("03_train_and_evaluate", {"SEEDS": 3}, "unknown parameter 'SEEDS'"),
     ("03_train_and_evaluate", {"OPTIONS": {"epochs": 0}}, "epochs"),
+    ("05_uncertainty_analysis", {"RUN_DIR": "nowhere"}, "has no best.pt"),
 ])
 def test_notebook_rejects_bad_parameter(name, parameters, message, tmp_path):
     with pytest.raises(papermill.PapermillExecutionError, match=message):

@@ -1,10 +1,13 @@
 """One experiment end to end with the smoke preset: files, learning, determinism, bad input."""
 import json
 import math
+import shutil
 
+import numpy as np
 import pandas as pd
 import pytest
 
+from ablations.__main__ import main as ablations_main
 from uniuncer_mini import losses, run
 from uniuncer_mini.config import ConfigError
 from uniuncer_mini.losses import NonFiniteLoss
@@ -28,9 +31,36 @@ def test_full_run_writes_a_complete_folder(full_run):
                                                "per_scene.npz"}
     assert RunConfig.from_dict(json.loads((out / "config.json").read_text())) == cfg
     stored = json.loads((out / "metrics.json").read_text())
-    for name in PLANNING + UNCERTAINTY + ["map_precision", "agent_recall", "params_m", "fps"]:
+    for name in PLANNING + UNCERTAINTY + ["map_precision", "agent_recall", "agent_velocity_error", "agent_heading_error",
+                                          "params_m", "fps"]:
         assert name in stored and math.isfinite(stored[name]), name
     assert stored["test_scenes"] == 24
+    for name in PLANNING + UNCERTAINTY:                          # and the same on the hard split
+        assert math.isfinite(stored["hard_" + name]), name
+    assert stored["hard_test_scenes"] == 24 and "hard_fps" not in stored
+
+
+def test_a_run_made_before_the_hard_split_is_scored_on_it_as_a_new_run_would_be(full_run, tmp_path):
+    """`ablations hard-split` on a copy stripped of its hard_ metrics and arrays gives them back, equal."""
+    out = full_run[2]
+    sweep = tmp_path / "sweep"
+    shutil.copytree(out, sweep / "runs" / "full__seed0")
+    (sweep / "sweep.json").write_text(json.dumps({"preset": "smoke", "seeds": [0], "grid": {
+        "name": "t", "title": "T", "rows": [{"name": "full", "label": "Full", "config": {}}]}}))
+    old = sweep / "runs" / "full__seed0"
+    stored = json.loads((old / "metrics.json").read_text())
+    (old / "metrics.json").write_text(json.dumps({k: v for k, v in stored.items() if not k.startswith("hard_")}))
+    with np.load(old / "per_scene.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(old / "per_scene.npz", **{k: v for k, v in arrays.items() if not k.startswith("hard_")})
+    assert ablations_main(["hard-split", str(sweep)]) == 0
+    assert (sweep / "tables" / "tab4_hard.md").exists()
+    rescored = json.loads((old / "metrics.json").read_text())
+    for name, value in stored.items():
+        if name.startswith("hard_"):
+            assert rescored[name] == pytest.approx(value, nan_ok=True), name
+    with np.load(old / "per_scene.npz") as z:
+        np.testing.assert_array_equal(z["hard_l2"], arrays["hard_l2"])
 
 
 def test_smoke_loss_decreases_and_both_stages_are_logged(full_run):

@@ -27,6 +27,19 @@ def test_means_sd_and_bold(tmp_path):
     assert written["tab5"]["display"].loc["Baseline", "fps"] == "100.500 ± 0.707"
 
 
+def test_the_hard_split_gets_its_own_block_where_every_run_was_scored_on_it(tmp_path):
+    make_sweep(tmp_path / "stage1_only", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
+    assert "tab4_hard" not in tables.compile_tables(tmp_path / "stage1_only")
+    make_sweep(tmp_path / "both", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]}, hard={"baseline": 2.0, "d_uncer": 3.0})
+    written = tables.compile_tables(tmp_path / "both")
+    assert {"tab4_hard", "tab1_hard"} <= set(written)
+    stage1, hard = written["tab4"]["numeric"], written["tab4_hard"]["numeric"]
+    assert hard.loc["+D-Uncer", "l2_avg"] == pytest.approx(3 * stage1.loc["+D-Uncer", "l2_avg"]) == pytest.approx(2.55)
+    # the hard block's change vs the baseline comes from the hard per-scene arrays: (2.55 - 2.2) / 2.2
+    assert hard.loc["+D-Uncer", "d_l2_avg"] == pytest.approx(100 * (2.55 - 2.2) / 2.2)
+    assert "Hard block: 50 held-out stage2 scenes" in (tmp_path / "both" / "tables" / "tab4_hard.md").read_text()
+
+
 def test_paired_bootstrap_known_difference():
     rng = np.random.default_rng(0)
     b = rng.gamma(2.0, 0.5, (3, 400))

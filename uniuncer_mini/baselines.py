@@ -58,8 +58,12 @@ class EgoMLP(torch.nn.Module):
         super().__init__()
         self.planner = EgoStatusPlanner(hidden, history, features)
 
+    @staticmethod
+    def planner_inputs(batch: dict) -> dict:
+        return {"ego_status": batch["ego_status"]}
+
     def forward(self, batch: dict) -> dict:
-        inputs = {"ego_status": batch["ego_status"]}
+        inputs = self.planner_inputs(batch)
         return {**self.planner(**inputs), "planner_inputs": inputs}
 
     @staticmethod

@@ -22,7 +22,7 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
     scale) of every vertex (for the uncertainty scores)."""
     model.eval()
     out = {br: {"pred": [], "keep": [], "gt": [], "mu": [], "b": [], "y": [], "scale": []} for br in ("map", "agent")}
-    out["plan"], out["velocity_error"] = [], []
+    out["plan"], out["velocity_error"], out["heading_error"] = [], [], []
     k = model.agent_vertex_count
     for start in range(0, len(data["raster"]), batch_size):
         batch = to_batch(data, slice(start, start + batch_size))
@@ -30,6 +30,8 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
         out["plan"].append(model.select_plan(o, batch["command"]).numpy())
         b_i, q_i, g_i, _ = gather_matched(o["agent_matches"])
         out["velocity_error"].append((o["agent_velocity"][b_i, q_i] - batch["agent_velocity"][b_i, g_i]).norm(dim=-1).numpy())
+        turn = o["agent_box"][b_i, q_i, 4] - batch["agent_box"][b_i, g_i, 4]
+        out["heading_error"].append(torch.atan2(torch.sin(turn), torch.cos(turn)).abs().rad2deg().numpy())
         for br, n_cls, verts, gt_verts in (("map", MAP_CLASSES, "map_mu", "map_points"),
                                            ("agent", AGENT_CLASSES, "agent_vertices", "agent_vertices")):
             keep = o[f"{br}_logits"].argmax(-1) < n_cls
@@ -51,8 +53,10 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
 
 
 def perception_metrics(outputs: dict) -> dict:
-    errors = np.concatenate(outputs["velocity_error"])
-    metrics = {"agent_velocity_error": float(errors.mean()) if len(errors) else float("nan")}  # m/s, matched agents
+    metrics = {}
+    for name in ("velocity_error", "heading_error"):  # m/s and degrees, over matched agents
+        errors = np.concatenate(outputs[name])
+        metrics["agent_" + name] = float(errors.mean()) if len(errors) else float("nan")
     for br, symmetric in (("map", True), ("agent", False)):
         o = outputs[br]
         q = detection_quality(o["pred"], o["keep"], o["gt"], symmetric)
@@ -82,8 +86,9 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
     return {"params_m": params / 1e6, "fps": 1.0 / float(np.median(times))}
 
 
-def evaluate(model, data: dict) -> tuple[dict, dict]:
-    """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity."""
+def evaluate(model, data: dict, speed: bool = True) -> tuple[dict, dict]:
+    """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity;
+    speed: also its parameters and frames per second."""
     outputs = model_outputs(model, data) if getattr(model, "perceives", False) else None
     if outputs is not None:
         plans = outputs["plan"]
@@ -93,6 +98,7 @@ def evaluate(model, data: dict) -> tuple[dict, dict]:
     metrics = planning_metrics(per_scene)
     if outputs is not None:
         metrics.update(perception_metrics(outputs))
-    metrics.update(efficiency(model, data) if model is not None else {"params_m": 0.0})
+    if speed:
+        metrics.update(efficiency(model, data) if model is not None else {"params_m": 0.0})
     per_scene["plan"] = plans.astype(np.float32)
     return metrics, per_scene

@@ -13,6 +13,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import HORIZONS, l2_per_step, stp3
 from .geometry import trajectory_collisions
 
+HARD_PREFIX = "hard_"  # names of the metrics and per-scene arrays of the hard test split (stage2 scenes)
 PERCEPTION_THRESHOLD = 1.0  # metres of mean vertex error for a matched prediction to count as found
 
 

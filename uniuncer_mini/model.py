@@ -5,7 +5,9 @@ planner that reads its perception straight from the dataset.
         and a 16 x 16 grid of agent proposals
         -> map decoder   -> map queries   -> class + LaplaceHead (20 vertices)                  [s_uncer: b]
         -> agent decoder -> agent queries -> class + LaplaceHead (box -> 4 corners + centre)   [d_uncer: b]
-                                             + velocity head
+                                             + velocity head (+ a patch at the predicted centre);
+                                             each agent query + AgentPatch (its raster patch at t0,
+                                             t-1, t-2) before the heads
     raster (t-3..t, dynamic channels) -> temporal encoder -> temporal features (16 tokens x 4 steps)
     perception (vertices, class probabilities, velocities, b, queries) -> planner.Planner:
         tokens -> fusion [s_uncer, d_uncer] -> gate [uncer_gate] -> ego query -> 3 commands x K modes
@@ -14,11 +16,12 @@ The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`
 `gate.UncertaintyGate`, the planner `planner.Planner`; with all three flags off this is the
 deterministic baseline, otherwise the same network. Every planner (MiniSparseDrive,
 InstrumentPlanner, baselines.EgoMLP) answers forward(batch) -> out (with out["planner_inputs"]),
-select_plan(out, command), loss_terms(out, batch), and has a `planner` module with its
-planning_loss(out, batch), so training and evaluation never ask which one it is.
+planner_inputs(batch), select_plan(out, command), loss_terms(out, batch), and has a `planner`
+module with its planning_loss(out, batch), so training and evaluation never ask which one it is.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -32,6 +35,7 @@ from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, 
                       dataset_perception, decoder, select_plan)
 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9]  # map channels, vehicles + vulnerable at t0, t-1, t-2
+MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
@@ -138,8 +142,60 @@ class AgentProposals(nn.Module):
         return target
 
 
-class MiniSparseDrive(nn.Module):
-    perceives = True  # has perception heads (evaluate scores them)
+class PlanningModel(nn.Module):
+    """What MiniSparseDrive and InstrumentPlanner share: a `planner` (planner.Planner) fed by
+    planner_inputs(batch); the planning loss on its anchors. Without perception heads the
+    planning loss is the whole loss."""
+    perceives = False  # has perception heads (evaluate scores them)
+
+    @property
+    def anchors(self) -> torch.Tensor:
+        return self.planner.anchors
+
+    def forward(self, batch: dict) -> dict:
+        inputs = self.planner_inputs(batch)
+        return {**self.planner(**inputs), "planner_inputs": inputs}
+
+    select_plan = staticmethod(select_plan)
+
+    def planning_loss(self, out: dict, batch: dict) -> dict:
+        return planning_terms(self.anchors, out, batch)
+
+    def loss_terms(self, out: dict, batch: dict) -> dict:
+        return self.planning_loss(out, batch)
+
+
+class AgentPatch(nn.Module):
+    """An agent seen up close: a patch of the dynamic channels (t0, t-1, t-2), PATCH x PATCH raster
+    pixels in the ego frame around a centre, through a small CNN -> (B, A, d). The encoder's 3 m
+    cells are too coarse for an agent's heading (a car is 2.4 x 6 pixels) and its motion (at
+    10 m/s, 7 pixels per frame); a patch shows both, and how faint the agent's evidence is."""
+    PATCH = 21                # pixels: +-7.5 m at 0.75 m per pixel, an agent's last second at up to 15 m/s
+
+    def __init__(self, d: int, resolution: float = 0.75):
+        super().__init__()
+        side = math.ceil(math.ceil(self.PATCH / 2) / 2)  # after two stride-2 layers
+        self.cnn = nn.Sequential(nn.Conv2d(len(MOTION_CHANNELS), 16, 3, stride=2, padding=1), nn.ReLU(),
+                                 nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(), nn.Flatten(),
+                                 nn.Linear(32 * side * side, d))
+        steps = (torch.arange(self.PATCH) - self.PATCH // 2) * resolution
+        self.register_buffer("offsets", torch.stack(torch.meshgrid(steps, steps, indexing="ij"), -1))  # (P, P, 2) m
+
+    def patches(self, raster, centre):
+        """raster (B, C, H, W), centre (B, A, 2) m -> (B A, len(MOTION_CHANNELS), P, P), 0 off the raster."""
+        A = centre.shape[1]
+        xy = centre.detach()[:, :, None, None] + self.offsets                 # (B, A, P, P, 2) metres
+        grid = ((xy - BEV_CENTRE) / BEV_HALF).flip(-1).flatten(1, 2)          # grid_sample: (column = y, row = x)
+        patches = nn.functional.grid_sample(raster[:, MOTION_CHANNELS], grid, align_corners=False)  # (B, C, A P, P)
+        return patches.unflatten(2, (A, self.PATCH)).permute(0, 2, 1, 3, 4).flatten(0, 1)
+
+    def forward(self, raster, centre):
+        """raster (B, C, H, W); centre (B, A, 2) m -> (B, A, d)."""
+        return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
+
+
+class MiniSparseDrive(PlanningModel):
+    perceives = True
 
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
         """anchors: (3 commands, K, 6, 2) planning anchors (planner.Planner)."""
@@ -158,12 +214,10 @@ class MiniSparseDrive(nn.Module):
         self.agent_vertex_count = N_BOX_VERTICES if cfg.dynamic_vertices == "corners_centre" else 1
         self.map_head = LaplaceHead(d, N_MAP_POINTS * 2, N_MAP_POINTS, cfg.s_uncer, cfg.scale_activation, 5.0)
         self.agent_head = LaplaceHead(d, 6, self.agent_vertex_count, cfg.d_uncer, cfg.scale_activation, 10.0)
-        self.agent_velocity = nn.Linear(d, 2)
+        self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
+        self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
+        self.agent_velocity = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, 2))
         self.planner = make_planner(cfg, anchors, temporal=True)
-
-    @property
-    def anchors(self) -> torch.Tensor:
-        return self.planner.anchors
 
     # --- perception -----------------------------------------------------------------------------
     def _perceive(self, raster):
@@ -171,7 +225,7 @@ class MiniSparseDrive(nn.Module):
         B = len(raster)
         map_q = self.map_decoder(self.map_query.expand(B, -1, -1), tokens)
         agent_q, reference, objectness = self.agent_proposals(fine)
-        agent_q = self.agent_decoder(agent_q, tokens)
+        agent_q = self.agent_decoder(agent_q, tokens) + self.agent_patch(raster, reference)
         map_loc, map_b = self.map_head(map_q)
         map_mu = map_loc.unflatten(-1, (N_MAP_POINTS, 2)) * BEV_HALF + BEV_CENTRE
         box_raw, agent_b = self.agent_head(agent_q)
@@ -179,10 +233,11 @@ class MiniSparseDrive(nn.Module):
         wl = torch.exp(box_raw[..., 2:4].clamp(-3, 3)) * box_raw.new_tensor([2.0, 4.5])
         yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
         box = torch.cat([xy, wl, yaw[..., None]], -1)
+        velocity = self.agent_velocity(torch.cat([self.motion_patch(raster, xy), agent_q], -1)) * VELOCITY_UNIT
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
-                "agent_velocity": self.agent_velocity(agent_q) * VELOCITY_UNIT, "objectness": objectness}
+                "agent_velocity": velocity, "objectness": objectness}
 
     def _temporal(self, raster):
         B = len(raster)
@@ -212,54 +267,48 @@ class MiniSparseDrive(nn.Module):
         b[b_i, q_i] = scale.to(b)
         return b
 
+    def planner_inputs(self, batch: dict, out: dict | None = None) -> dict:
+        """The planner's keyword inputs; out: the batch's perception outputs, perceived here (and
+        matched only where oracle uncertainty needs it) when not given."""
+        if out is None:
+            out = self._perceive(batch["raster"])
+            if self.cfg.uncertainty_source == "oracle":
+                self._match(out, batch)
+        return {"perception": self.perception(out, batch), "ego_status": batch["ego_status"],
+                "temporal": self._temporal(batch["raster"])}
+
+    def _match(self, out: dict, batch: dict):
+        if "map_class" not in batch:
+            raise ValueError("matching (losses, metrics, oracle uncertainty) needs the ground truth in the batch")
+        out["map_matches"] = match(out["map_logits"], out["map_mu"], batch["map_class"], batch["map_points"], True)
+        out["agent_matches"] = match(out["agent_logits"], out["agent_vertices"], batch["agent_class"],
+                                     batch["agent_vertices"], False)
+
     def forward(self, batch: dict) -> dict:
         """batch: raster (B, 12, H, W) in [0, 1], ego_status (B, 4, 8); with ground truth
         (map_class, map_points, agent_class, agent_vertices, *_scale) the predictions are also
         matched to it (for the losses, the metrics and oracle uncertainty)."""
         out = self._perceive(batch["raster"])
-        if "map_class" in batch:
-            out["map_matches"] = match(out["map_logits"], out["map_mu"], batch["map_class"], batch["map_points"], True)
-            out["agent_matches"] = match(out["agent_logits"], out["agent_vertices"], batch["agent_class"],
-                                         batch["agent_vertices"], False)
-        elif self.cfg.uncertainty_source == "oracle":
-            raise ValueError("oracle uncertainty needs the ground truth in the batch")
-        inputs = {"perception": self.perception(out, batch), "ego_status": batch["ego_status"],
-                  "temporal": self._temporal(batch["raster"])}
+        if "map_class" in batch or self.cfg.uncertainty_source == "oracle":
+            self._match(out, batch)
+        inputs = self.planner_inputs(batch, out)
         out.update(self.planner(**inputs), planner_inputs=inputs)
         return out
-
-    select_plan = staticmethod(select_plan)
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         return losses(self, out, batch)
 
-    def planning_loss(self, out: dict, batch: dict) -> dict:
-        return planning_terms(self.anchors, out, batch)
 
-
-class InstrumentPlanner(nn.Module):
+class InstrumentPlanner(PlanningModel):
     """The model's own planner fed perception made straight from the dataset (an instrument row):
     cfg.perception "ground_truth" or "sensor"; with s_uncer / d_uncer the fusion gets the world's
     true b of every vertex. No raster, no perception training."""
-    perceives = False
 
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
         super().__init__()
         self.cfg = cfg
         self.planner = make_planner(cfg, anchors, temporal=False)
 
-    @property
-    def anchors(self) -> torch.Tensor:
-        return self.planner.anchors
-
-    def forward(self, batch: dict) -> dict:
-        inputs = {"perception": dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer),
-                  "ego_status": batch["ego_status"]}
-        return {**self.planner(**inputs), "planner_inputs": inputs}
-
-    select_plan = staticmethod(select_plan)
-
-    def loss_terms(self, out: dict, batch: dict) -> dict:
-        return planning_terms(self.anchors, out, batch)
-
-    planning_loss = loss_terms
+    def planner_inputs(self, batch: dict) -> dict:
+        return {"perception": dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer),
+                "ego_status": batch["ego_status"]}

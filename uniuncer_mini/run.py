@@ -3,8 +3,9 @@
     python -m uniuncer_mini.run --preset quick --seed 0 --s-uncer --d-uncer --uncer-gate --out results/runs/full
 
 The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, per_scene.npz
-(per test scene and step: L2, collisions, the plan) and, last and only for a run that finished,
-metrics.json. The notebook 03_train_and_evaluate calls the same run_experiment.
+(per test scene and step: L2, collisions, the plan; the same with the prefix hard_ for the hard
+split) and, last and only for a run that finished, metrics.json (hard_... for the hard split).
+The notebook 03_train_and_evaluate calls the same run_experiment.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from .config import ConfigError
 from .evaluate import evaluate
 from .files import atomic_write, write_json
 from .losses import NonFiniteLoss
+from .metrics import HARD_PREFIX
 from .model import InstrumentPlanner, MiniSparseDrive
 from .runconfig import CHOICES, RunConfig
 from .train import planning_anchors, train
@@ -38,18 +40,28 @@ def run_id(cfg: RunConfig) -> str:
 
 
 def datasets(cfg: RunConfig, progress: bool = True) -> dict:
-    """Train, validation and test scenes of the run's preset: independent random streams of the
-    world (data_seed, +1, +2), shared by every row and seed that uses the same world and preset."""
+    """Train, validation and test scenes of the run's preset, and a hard test split as large as
+    the test split, of stage2 scenes (the hard sensor's artefacts): independent random streams of
+    the world (data_seed, +1, +2, +3), shared by every row and seed that uses the same world and preset."""
     world = cfg.world_config()
     sizes = {"train": max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes")), "val": cfg.resolved("val_scenes"),
-             "test": cfg.resolved("test_scenes")}
+             "test": cfg.resolved("test_scenes"), "hard": cfg.resolved("test_scenes")}
     out = {part: dataset(world, sizes[part], cfg.data_seed + offset, "stage1", progress=progress)
-           for offset, part in enumerate(("train", "val", "test"))}
+           for offset, part in enumerate(("train", "val"))}
+    out["test"], out["hard"] = test_split(cfg, progress), hard_split(cfg, progress)
     # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
     # scenes include the perception stage's
     out["planner"] = out["train"]
     out["train"] = {k: v[:cfg.resolved("train_scenes")] for k, v in out["planner"].items()}
     return out
+
+
+def test_split(cfg: RunConfig, progress: bool = True) -> dict:
+    return dataset(cfg.world_config(), cfg.resolved("test_scenes"), cfg.data_seed + 2, "stage1", progress=progress)
+
+
+def hard_split(cfg: RunConfig, progress: bool = True) -> dict:
+    return dataset(cfg.world_config(), cfg.resolved("test_scenes"), cfg.data_seed + 3, "stage2", progress=progress)
 
 
 def model_class(cfg: RunConfig):
@@ -104,6 +116,9 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
                         data["planner"])
     t_train = time.perf_counter()
     metrics, per_scene = evaluate(model, data["test"])
+    hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"])
+    metrics.update(hard_metrics)
+    per_scene.update(hard_per_scene)
     t_end = time.perf_counter()
     metrics.update({
         "run_id": run_id(cfg), "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
@@ -116,6 +131,28 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **per_scene), suffix=".tmp.npz")
         write_json(run_dir / "metrics.json", metrics)
     return metrics
+
+
+def evaluate_hard(model, hard: dict) -> tuple[dict, dict]:
+    """(metrics, per-scene arrays) on the hard split, named with HARD_PREFIX."""
+    metrics, per_scene = evaluate(model, hard, speed=False)
+    metrics["test_scenes"] = len(hard["raster"])
+    return ({HARD_PREFIX + k: v for k, v in metrics.items()}, {HARD_PREFIX + k: v for k, v in per_scene.items()})
+
+
+def score_hard_split(run_dir) -> dict:
+    """Score a finished run folder made before runs were scored on the hard split: its hard_
+    arrays join per_scene.npz, then its hard_ metrics metrics.json; returns those metrics."""
+    run_dir = Path(run_dir)
+    cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    model = None if cfg.planner == "constant_velocity" else load_model(run_dir)[1]
+    hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False))
+    with np.load(run_dir / "per_scene.npz") as z:
+        arrays = {k: z[k] for k in z.files} | hard_per_scene
+    atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".tmp.npz")
+    write_json(run_dir / "metrics.json", metrics | hard_metrics)
+    return hard_metrics
 
 
 def _parser() -> argparse.ArgumentParser:

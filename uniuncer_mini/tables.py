@@ -2,6 +2,7 @@
 
     results/NAME/sweep.json + runs/<row>__seed<k>/{metrics.json, per_scene.npz}
         -> results/NAME/tables/{tab4, tab4_step, tab1, tab5, uncertainty}.{csv, md, tex}
+           and, where every run was also scored on the hard split, {tab4, tab1, uncertainty}_hard
 
 Every cell is mean ± s.d. over seeds; the best value of a column is bold. Beside each row: the
 relative change of the average L2 and collision rate vs the baseline row, with a paired bootstrap
@@ -19,12 +20,14 @@ from scipy import stats
 
 from .baselines import HORIZONS
 from .files import atomic_write
+from .metrics import HARD_PREFIX
 
 PAPER_DIR = Path(__file__).resolve().parent.parent / "results" / "paper"
 HORIZON_NAMES = ("1s", "2s", "3s", "avg")
 FLAG_COLUMNS = {"s_uncer": "S-Uncer", "d_uncer": "D-Uncer", "uncer_gate": "Uncer-Gate"}
 UNCERTAINTY = ("nll", "crps", "cov50", "cov90", "miscal", "spearman")
 BOOTSTRAP_SAMPLES = 2000
+HARD_TABLES = ("tab4", "tab1", "uncertainty")  # the tables that also get a block on the hard split
 
 
 class TableError(ValueError):
@@ -57,13 +60,14 @@ def load_sweep(sweep: Path) -> tuple[dict, pd.DataFrame]:
     return info, pd.DataFrame(records)
 
 
-def per_scene_averages(run_folder: Path) -> dict:
+def per_scene_averages(run_folder: Path, prefix: str = "") -> dict:
     """Per test scene, its contribution to l2_avg and col_avg (ST-P3): their means over scenes are
-    exactly the metrics, so resampling scenes resamples the metrics."""
+    exactly the metrics, so resampling scenes resamples the metrics. prefix: HARD_PREFIX for the
+    hard split's scenes."""
     path = run_folder / "per_scene.npz"
     try:
         with np.load(path) as z:
-            l2, col = z["l2"], 100.0 * (z["collision"] & ~z["expert_collision"])
+            l2, col = z[prefix + "l2"], 100.0 * (z[prefix + "collision"] & ~z[prefix + "expert_collision"])
     except Exception as err:  # truncated, not an npz, missing arrays
         raise TableError(f"{path}: unreadable ({type(err).__name__}: {err})") from None
     return {name: np.mean([v[:, :h].mean(1) for h in HORIZONS], axis=0) for name, v in (("l2_avg", l2), ("col_avg", col))}
@@ -83,9 +87,9 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = BOOTSTRAP_SAMP
     return float(100 * (a.mean() - base) / base), float(lo), float(hi)
 
 
-def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None) -> pd.DataFrame:
+def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None, prefix: str = "") -> pd.DataFrame:
     """Per row: relative change (%) of l2_avg and col_avg vs the baseline row (default: the grid's
-    first non-context row), paired bootstrap CI."""
+    first non-context row), paired bootstrap CI; prefix: HARD_PREFIX for the hard split."""
     rows = info["grid"]["rows"]
     baseline = baseline or next(r["name"] for r in rows if not r.get("context"))
     out = {}
@@ -94,8 +98,8 @@ def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None) ->
                                                  for n in (row["name"], baseline))]
         if not seeds:
             continue
-        ours = [per_scene_averages(sweep / "runs" / f"{row['name']}__seed{s}") for s in seeds]
-        base = [per_scene_averages(sweep / "runs" / f"{baseline}__seed{s}") for s in seeds]
+        ours = [per_scene_averages(sweep / "runs" / f"{row['name']}__seed{s}", prefix) for s in seeds]
+        base = [per_scene_averages(sweep / "runs" / f"{baseline}__seed{s}", prefix) for s in seeds]
         cells = {}
         for metric in ("l2_avg", "col_avg"):
             rel, lo, hi = paired_bootstrap(np.stack([o[metric] for o in ours]), np.stack([b[metric] for b in base]))
@@ -118,9 +122,11 @@ def _change(rel, lo, hi) -> str:
 
 
 def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: list[str], better: dict,
-                flags: bool, include_context: bool, digits: int = 3) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+                flags: bool, include_context: bool, digits: int = 3,
+                prefix: str = "") -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """(display table of strings, numeric table, {column: best row label}). better: metric ->
-    "min" | "max" | a nominal value (closest wins)."""
+    "min" | "max" | a nominal value (closest wins); prefix: read the metrics prefix + name (the
+    hard split's), shown under their plain names."""
     grid_rows = [r for r in info["grid"]["rows"] if include_context or not r.get("context")]
     baseline = next(r["name"] for r in info["grid"]["rows"] if not r.get("context"))
     grouped = runs.groupby("row")
@@ -134,7 +140,7 @@ def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: 
             config = row["config"]
             cells.update({label: "✓" if config.get(flag) else "" for flag, label in FLAG_COLUMNS.items()})
         for m in metrics:
-            values = pd.to_numeric(g[m], errors="coerce") if m in g else pd.Series([np.nan])
+            values = pd.to_numeric(g[prefix + m], errors="coerce") if prefix + m in g else pd.Series([np.nan])
             mean = float(values.mean())
             sd = float(values.std(ddof=1)) if len(values) > 1 else 0.0
             cells[m], nums[m], nums[m + "_sd"] = _fmt(mean, sd, len(g), digits), mean, sd
@@ -201,14 +207,24 @@ def compile_tables(sweep) -> dict:
                         False, False, " Laplace heads only: NLL, CRPS (m), coverage of the central 50 / 90 % "
                         "intervals, miscalibration area, Spearman correlation of b with the true noise scale."),
     }
+    blocks = [("", changes, "")]
+    if HARD_PREFIX + "l2_avg" in runs and runs[HARD_PREFIX + "l2_avg"].notna().all():
+        blocks.append((HARD_PREFIX, changes_vs_baseline(sweep, info, prefix=HARD_PREFIX),
+                       f" Hard block: {int(runs[HARD_PREFIX + 'test_scenes'].max())} held-out stage2 scenes (the "
+                       "hard sensor: phantoms, duplicates, smears, larger noise)."))
     written = {}
-    for name, (metrics, better, flags, context, note) in specs.items():
-        display, numeric, best = build_table(info, runs, changes, metrics, better, flags, context)
-        if name == "uncertainty":
-            display = display[[c for c in display.columns if (display[c] != "-").any()]]
-            if display.empty:
+    for prefix, block_changes, block_note in blocks:
+        for name, (metrics, better, flags, context, note) in specs.items():
+            if prefix and name not in HARD_TABLES:
                 continue
-        written[name] = _write(sweep / "tables", name, display, numeric, best, base.format(layout=layouts[name]) + note)
+            display, numeric, best = build_table(info, runs, block_changes, metrics, better, flags, context, prefix=prefix)
+            if name == "uncertainty":
+                display = display[[c for c in display.columns if (display[c] != "-").any()]]
+                if display.empty:
+                    continue
+            key = name + ("_hard" if prefix else "")
+            written[key] = _write(sweep / "tables", key, display, numeric, best,
+                                  base.format(layout=layouts[name]) + note + block_note)
     names = {r["name"] for r in info["grid"]["rows"]}
     if set(LADDER) <= names and set(LADDER) <= set(runs["row"]):
         display, numeric = ladder_table(sweep, info, runs)

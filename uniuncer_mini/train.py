@@ -64,12 +64,12 @@ def _save(path: Path, model, epoch: int, val_l2: float):
 
 @torch.no_grad()
 def planner_input_cache(model, data: dict, batch_size: int = 64, device: str = "cpu") -> dict:
-    """The planner's inputs (out["planner_inputs"]: perception dict, ego status, temporal features)
+    """The planner's inputs (model.planner_inputs: perception dict, ego status, temporal features)
     of every scene, from the frozen model, stacked along the scenes."""
     model.eval()
     parts = []
     for start in range(0, len(data["raster"]), batch_size):
-        parts.append(model(to_batch(data, slice(start, start + batch_size), device))["planner_inputs"])
+        parts.append(model.planner_inputs(to_batch(data, slice(start, start + batch_size), device)))
 
     def stack(items):
         if isinstance(items[0], dict):
