@@ -129,7 +129,8 @@ fig.tight_layout()
 
 # %% [markdown]
 # ## 2 · b against the true scale, cause by cause
-# Each dot is a vertex (mean of its two axes); the diagonal is b = true scale. A head that reads
+# Each dot is a vertex (mean of its two axes; at most 3 000 drawn per cause, the statistics use
+# all); the diagonal is b = true scale. A head that reads
 # the sensor puts every cause's cloud on the diagonal; a head that has learnt only "how wrong am I
 # usually" gives one flat band whatever the world did. The table gives each cause's medians and
 # Spearman's correlation within the cause.
@@ -143,8 +144,9 @@ for ax, branch in zip(axes[0], branches):
         b=("b", "mean"), scale=("scale", "mean"), cause=("cause", "first"), error=("error", "mean")).reset_index()
     per_vertex.loc[per_vertex["split"] == "hard", "cause"] = per_vertex["cause"].where(
         per_vertex["cause"] != "range only", "range only (hard split)")
-    for cause, group in per_vertex.groupby("cause"):
-        ax.scatter(group["scale"], group["b"], s=4, alpha=0.4, label=f"{cause} ({len(group)})")
+    for cause, group in sorted(per_vertex.groupby("cause"), key=lambda kv: -len(kv[1])):  # small clouds on top
+        shown = group.sample(min(len(group), 3000), random_state=0)
+        ax.scatter(shown["scale"], shown["b"], s=4, alpha=0.4, label=f"{cause} ({len(group)})")
         table.append({"branch": branch, "cause": cause, "vertices": len(group), "median b (m)": group["b"].median(),
                       "median true scale (m)": group["scale"].median(), "median |error| (m)": group["error"].median(),
                       "spearman": stats.spearmanr(group["b"], group["scale"])[0] if len(group) > 2 else np.nan})
@@ -152,6 +154,7 @@ for ax, branch in zip(axes[0], branches):
     ax.plot(lim, lim, color="k", lw=1, ls="--", label="b = true scale")
     ax.set(xscale="log", yscale="log", xlim=lim, ylim=lim, title=f"{branch}: predicted b against the world's scale",
            xlabel="true scale (m)", ylabel="predicted b (m)")
+    ax.tick_params(which="minor", labelbottom=False, labelleft=False)
     ax.legend(fontsize=7, markerscale=3)
 fig.tight_layout()
 pd.DataFrame(table).set_index(["branch", "cause"]).round(3)
@@ -203,9 +206,9 @@ else:
 
 # %% [markdown]
 # ## 4 · Hard-split scenes with their b
-# The hard scenes with the most artefacts: the sensor's rendering (dashed map, magenta dotted
-# phantoms and duplicates), and the model's predicted vertices with ellipses of ±b per axis (red:
-# agents, blue: map). Smeared agents are circled. Large ellipses where the world was noisy, small
+# The hard scenes with the most artefacts: the true scene, the sensor's phantoms and duplicates
+# (magenta dotted), and the model's kept predictions with ellipses of ±b per axis around their
+# vertices (crimson: agents, teal: map). Smeared agents are circled. Large ellipses where the world was noisy, small
 # where it was not, is what a b worth reading looks like.
 
 # %%
@@ -214,16 +217,16 @@ busy = np.argsort(-((hard["agent_artefact"] > 0).sum(1) + (hard["phantom_kind"] 
 out = model(to_batch(hard, busy))
 fig, axes = plt.subplots(1, len(busy), figsize=(5 * len(busy), 5.2), squeeze=False)
 for ax, i, scene in zip(axes[0], range(len(busy)), first_scenes({k: v[busy] for k, v in hard.items()}, len(busy))):
-    draw_scene(ax, scene, world, noisy=True)
+    draw_scene(ax, scene, world)
     keep = out["agent_logits"][i].argmax(-1) < out["agent_logits"].shape[-1] - 1
     if out["agent_b"] is not None:
         k = model.agent_vertex_count
         draw_uncertainty(ax, out["agent_vertices"][i, keep][:, -k:].detach().numpy(),
-                         out["agent_b"][i, keep].detach().numpy(), colour="tab:red")
+                         out["agent_b"][i, keep].detach().numpy(), colour="crimson")
     keep = out["map_logits"][i].argmax(-1) < out["map_logits"].shape[-1] - 1
     if out["map_b"] is not None:
         draw_uncertainty(ax, out["map_mu"][i, keep].detach().numpy(), out["map_b"][i, keep].detach().numpy(),
-                         colour="tab:blue")
+                         colour="teal")
     smeared = (scene["agent_artefact"] == 1) & (scene["agent_class"] >= 0)
     ax.scatter(-scene["agent_box"][smeared, 1], scene["agent_box"][smeared, 0], s=300, facecolors="none",
                edgecolors="magenta", lw=1.5, zorder=8, label="smeared")
@@ -264,7 +267,7 @@ else:
     for ax, (_, row) in zip(axes[0], top.iterrows()):
         split, i = row["split"], row["scene"]
         scene = first_scenes({k: v[[i]] for k, v in splits[split].items()}, 1)[0]
-        draw_scene(ax, scene, world, noisy=split == "hard")
+        draw_scene(ax, scene, world)
         draw_plan(ax, ours[split][i], colour="tab:green", label=f"UniUncer (L2 {row['UniUncer L2 (m)']:.2f} m)")
         draw_plan(ax, theirs[split][i], colour="tab:cyan", label=f"baseline (L2 {row['baseline L2 (m)']:.2f} m)")
         ax.set_title(f"{split} scene {i}: plans {row['plans apart (m)']:.1f} m apart", fontsize=8)
