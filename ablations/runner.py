@@ -5,9 +5,10 @@ resumable, one lock per output folder.
     results/NAME/runs/<row>__seed<k>/           config.json, metrics.json, notebook.ipynb, log.csv, ...
     results/NAME/tables/                        compiled at the end (uniuncer_mini.tables)
 
-A run is complete when its metrics.json (written atomically, last) is readable and its
-config.json equals the config this sweep would give it; complete runs are skipped, the others
-(failed, interrupted, or made with other arguments) are run again.
+A run is complete when its metrics.json (written atomically, last) is readable, its config.json
+equals the config this sweep would give it and the schedule metrics.json records is its preset's
+now; complete runs are skipped, the others (failed, interrupted, made with other arguments or an
+older preset) are run again.
 """
 from __future__ import annotations
 
@@ -80,7 +81,9 @@ def is_complete(run: Run) -> bool:
         config = json.loads((run.folder / "config.json").read_text())
     except (OSError, ValueError):
         return False
-    return config == run.config.to_dict() and all(k in metrics for k in REQUIRED_METRICS)
+    # the schedule too: a preset whose epochs or scene counts changed since makes the run stale
+    return (config == run.config.to_dict() and metrics.get("schedule") == run.config.schedule
+            and all(k in metrics for k in REQUIRED_METRICS))
 
 
 @contextmanager

@@ -121,7 +121,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     per_scene.update(hard_per_scene)
     t_end = time.perf_counter()
     metrics.update({
-        "run_id": run_id(cfg), "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
+        "run_id": run_id(cfg), "schedule": cfg.schedule, "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
         "planner_scenes": len(data["planner"]["raster"]) if cfg.schedule["planner_epochs"] else 0,
         "train_steps": summary.get("steps", 0), "best_val_l2_avg": summary.get("best_val_l2_avg"),
         "data_s": t_data - t_start, "train_s": t_train - t_data, "eval_s": t_end - t_train, "total_s": t_end - t_start,

@@ -30,7 +30,7 @@ PRESETS = {
                   batch_size=16, lr=2e-3),
     "quick": dict(train_scenes=1000, planner_scenes=2000, val_scenes=200, test_scenes=500, epochs=8, planner_epochs=4,
                   batch_size=32, lr=2e-3),
-    "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=6,
+    "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=16,
                   batch_size=32, lr=2e-3),
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
