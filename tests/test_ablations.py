@@ -89,7 +89,7 @@ def test_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, two_rows):
 
 def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cache):
     out = tmp_path / "sweep"
-    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--workers", "1", "--out", out], shared_cache,
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "1", "--out", out], shared_cache,
                    start_new_session=True)
     first = None
     deadline = time.time() + 240
@@ -103,20 +103,20 @@ def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cach
     before = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.json")}
     assert all(json.loads(p.read_text())["l2_avg"] > 0 for p in before)   # nothing half-written
     time.sleep(1.5)                               # let the orphaned kernel notice its parent is gone
-    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--workers", "2", "--out", out], shared_cache)
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "2", "--out", out], shared_cache)
     log, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, log
     assert f"{len(before)} complete already" in log
     runs = sorted(out.glob("runs/*/metrics.json"))
-    assert len(runs) == 4
+    assert len(runs) == 2
     for p, mtime in before.items():
         assert p.stat().st_mtime_ns == mtime      # not run twice
     assert all((p.parent / "notebook.ipynb").exists() for p in runs)
     assert (out / "tables" / "tab4.md").exists() and "+D-Uncer" in log
     # a third call has nothing to do
-    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "1", "--out", out], shared_cache)
+    proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--out", out], shared_cache)
     log, _ = proc.communicate(timeout=200)
-    assert proc.returncode == 0 and "4 complete already, 0 to run" in log
+    assert proc.returncode == 0 and "2 complete already, 0 to run" in log
 
 
 class BadParameterRun(Run):

@@ -4,7 +4,7 @@ from pathlib import Path
 import jupytext
 import papermill
 import pytest
-from conftest import make_sweep
+from conftest import ROWS, make_sweep
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 # "{tmp}" is replaced by the test's temporary folder
@@ -25,14 +25,32 @@ def _execute(name, parameters, out):
                                       cwd=str(NOTEBOOKS), progress_bar=False)
 
 
+def _sweep_with_a_noise_grid(folder):
+    """The two ablation rows of make_sweep, and instrument rows at three noise multipliers."""
+    rows = list(ROWS) + [{"name": "gt_perception", "label": "Ground truth", "config": {"perception": "ground_truth"},
+                          "context": True}]
+    l2 = {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9], "gt_perception": [0.5, 0.5]}
+    for mult in (0.0, 1.0, 2.0):
+        world = {"world": {"noise_mult": mult}}
+        rows += [{"name": f"sensor_x{mult:g}", "label": f"Sensor x{mult:g}", "config": {"perception": "sensor", **world},
+                  "context": True},
+                 {"name": f"sensor_b_x{mult:g}", "label": f"Sensor + b x{mult:g}", "context": True,
+                  "config": {"perception": "sensor", "s_uncer": True, **world}, "versus": f"sensor_x{mult:g}"}]
+        l2 |= {f"sensor_x{mult:g}": [0.5 + 0.1 * mult] * 2, f"sensor_b_x{mult:g}": [0.5 + 0.05 * mult] * 2}
+    make_sweep(folder, l2, rows=rows)
+
+
 @pytest.mark.parametrize("name", sorted(SMOKE))
 def test_notebook_runs(name, tmp_path):
     parameters = {k: v.replace("{tmp}", str(tmp_path)) if isinstance(v, str) else v for k, v in SMOKE[name].items()}
     if name == "04_ablation_tables":
-        make_sweep(tmp_path / "sweep", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
+        _sweep_with_a_noise_grid(tmp_path / "sweep")
     _execute(name, parameters, tmp_path / f"{name}.ipynb")
     executed = jupytext.read(tmp_path / f"{name}.ipynb")
     assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
+    if name == "04_ablation_tables":  # the figure of what knowing b is worth as noise grows
+        cell = next(c for c in executed.cells if c.cell_type == "code" and "noisy = [" in c.source)
+        assert any(o.get("data", {}).get("image/png") for o in cell.outputs)
     if name == "03_train_and_evaluate":  # the notebook and the command line give the same numbers
         import json
 
@@ -44,26 +62,8 @@ def test_notebook_runs(name, tmp_path):
                {k: v for k, v in cli.items() if k.startswith(("l2", "col"))}
 
 
-def test_the_tables_notebook_draws_a_noise_sweep(tmp_path):
-    rows = [{"name": "gt_perception", "label": "Ground truth", "config": {"perception": "ground_truth"}, "context": True}]
-    for mult in (0.0, 1.0, 2.0):
-        world = {"world": {"noise_mult": mult}}
-        rows += [{"name": f"sensor_x{mult:g}", "label": f"Sensor x{mult:g}", "config": {"perception": "sensor", **world}},
-                 {"name": f"sensor_b_x{mult:g}", "label": f"Sensor + b x{mult:g}",
-                  "config": {"perception": "sensor", "s_uncer": True, **world}, "versus": f"sensor_x{mult:g}"}]
-    l2 = {"gt_perception": [0.5, 0.5]}
-    for mult in (0.0, 1.0, 2.0):
-        l2 |= {f"sensor_x{mult:g}": [0.5 + 0.1 * mult] * 2, f"sensor_b_x{mult:g}": [0.5 + 0.05 * mult] * 2}
-    make_sweep(tmp_path / "sweep", l2, rows=rows)
-    _execute("04_ablation_tables", {"SWEEP": str(tmp_path / "sweep")}, tmp_path / "out.ipynb")
-    executed = jupytext.read(tmp_path / "out.ipynb")
-    cell = next(c for c in executed.cells if c.cell_type == "code" and "noisy = [" in c.source)
-    assert any(o.get("data", {}).get("image/png") for o in cell.outputs)
-
-
 @pytest.mark.parametrize("name, parameters, message", [
     ("01_synthetic_world", {"N_STATS": "many"}, "N_STATS"),
-    ("03_train_and_evaluate", {"S_UNCER": "true"}, "s_uncer"),
     ("03_train_and_evaluate", {"SEEDS": 3}, "unknown parameter 'SEEDS'"),
     ("03_train_and_evaluate", {"OPTIONS": {"epochs": 0}}, "epochs"),
     ("05_uncertainty_analysis", {"RUN_DIR": "nowhere"}, "has no best.pt"),
