@@ -183,3 +183,20 @@ def test_when_every_run_fails_the_cause_is_the_last_line(tmp_path, two_rows, mon
     assert cli.main(["run", str(two_rows), "--preset", "smoke", "--out", str(tmp_path / "sweep")]) == 1
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert "2 run(s) failed" in last and "baseline__seed0: ValueError: the cause" in last
+
+
+def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, monkeypatch):
+    from ablations import runner
+    from uniuncer_mini.files import write_json
+    from uniuncer_mini.runconfig import PRESETS
+    run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
+    run.folder.mkdir(parents=True)
+    write_json(run.folder / "config.json", run.config.to_dict())
+    metrics = {k: 1.0 for k in runner.REQUIRED_METRICS}
+    write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
+    assert is_complete(run)
+    write_json(run.folder / "metrics.json", metrics)                   # made before runs recorded it
+    assert not is_complete(run)
+    write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
+    monkeypatch.setitem(PRESETS, "smoke", {**PRESETS["smoke"], "planner_epochs": 5})  # the preset changed since
+    assert not is_complete(run)
