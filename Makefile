@@ -22,7 +22,7 @@ run: $(STAMP)
 	$(BIN)/python -m ablations run nuscenes_ablation --preset quick --seeds 0 --out results/quick
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

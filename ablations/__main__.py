@@ -1,6 +1,7 @@
 """The ablation workbench's command line.
 
     python -m ablations run GRID --preset P --seeds 0 1 2 --workers N --out results/NAME
+    python -m ablations run GRID ... --scheduler tcp://HOST:8786   (on a Dask cluster instead)
     python -m ablations tables results/NAME
     python -m ablations compare results/A results/B      (or: compare results/A paper)
     python -m ablations hard-split results/NAME          (score runs made before the hard split on it)
@@ -12,6 +13,7 @@ code 2 before anything is written; a sweep with failed runs exits 1 after the ot
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -19,6 +21,7 @@ from pathlib import Path
 from uniuncer_mini.config import ConfigError
 from uniuncer_mini.runconfig import PRESETS
 
+from . import cluster
 from .grid import available, load_grid
 from .runner import SweepLocked, plan_runs, run_sweep, runs_without_hard_split, score_hard_splits
 
@@ -31,7 +34,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("grid", help=f"a grid name ({', '.join(available())}) or a path to a .toml grid file")
     r.add_argument("--preset", choices=sorted(PRESETS), default="quick")
     r.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds, e.g. --seeds 0 1 2")
-    r.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel runs (default: one per core)")
+    r.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="parallel runs on this machine (default: one per core)")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask cluster of this scheduler (e.g. tcp://10.0.0.5:8786) instead of local workers; "
+                        "the workers must share the results folder and the world cache")
     r.add_argument("--out", type=Path, help="sweep folder (default results/<grid>_<preset>)")
     t = sub.add_parser("tables", help="compile the tables of a sweep folder")
     t.add_argument("sweep", type=Path)
@@ -80,8 +87,12 @@ def _run(args, parser) -> int:
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out}: exists and is not a folder")
     try:
-        failures = run_sweep(grid, runs, out, min(args.workers, len(runs)),
-                             {"preset": args.preset, "seeds": args.seeds})
+        with contextlib.ExitStack() as stack:
+            client = stack.enter_context(cluster.connect(args.scheduler)) if args.scheduler else None
+            failures = run_sweep(grid, runs, out, min(args.workers, len(runs)),
+                                 {"preset": args.preset, "seeds": args.seeds}, client)
+    except (cluster.SchedulerUnreachable, cluster.WorkerSetupError) as err:
+        parser.error(str(err))
     except SweepLocked as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

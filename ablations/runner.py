@@ -15,6 +15,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import socket
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -30,6 +31,7 @@ from uniuncer_mini.metrics import HARD_PREFIX
 from uniuncer_mini.run import score_hard_split
 from uniuncer_mini.runconfig import RunConfig
 
+from . import cluster
 from .grid import Grid
 
 NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_train_and_evaluate.py"
@@ -112,6 +114,11 @@ def sweep_lock(out: Path):
 KERNEL = "uniuncer-mini-sweep"
 
 
+def _kernel_folder(out: Path) -> Path:
+    """One kernelspec folder per machine: cluster workers share the sweep folder, not the interpreter's path."""
+    return out.resolve() / ".kernel" / socket.gethostname()
+
+
 def sweep_kernel(folder: Path) -> str:
     """Name of a kernelspec for the interpreter that runs the sweep, put first on JUPYTER_PATH, so
     the notebooks run here whatever "python3" kernelspec comes earlier on the user's path."""
@@ -137,7 +144,8 @@ def execute(run: Run) -> dict:
 
     t0 = time.perf_counter()
     run.folder.mkdir(parents=True, exist_ok=True)
-    kernel = sweep_kernel(run.folder.parent.parent / ".kernel")
+    kernel = sweep_kernel(_kernel_folder(run.folder.parent.parent))
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"  # one thread per kernel; the kernel inherits it
     notebook = run.folder / "notebook.ipynb"
     result = {"run_id": run.run_id, "notebook": str(notebook), "ok": False, "error": None}
     saved_stderr = os.dup(2)
@@ -183,8 +191,9 @@ def prepare_worlds(runs: list[Run]):
             datasets(run.config, progress=True)
 
 
-def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: dict) -> list[dict]:
-    """Run what is not complete; returns the failures (run id, error line, notebook path)."""
+def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: dict, client=None) -> list[dict]:
+    """Run what is not complete, on `workers` local processes or, with a distributed.Client, on its
+    Dask cluster (ablations.cluster); returns the failures (run id, error line, notebook path)."""
     with sweep_lock(out):
         write_json(out / "sweep.json", {**sweep_info, "grid": grid.to_dict()})
         todo = [r for r in runs if not is_complete(r)]
@@ -192,23 +201,29 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         # the learned rows (the longest) first, so the cheap ones fill the gaps
         todo.sort(key=lambda r: (r.seed, not (r.config.planner == "sparsedrive" and r.config.perception == "learned")))
         skipped = len(runs) - len(todo)
-        print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run on {workers} workers")
+        where = f"on {workers} workers" if client is None else \
+            f"on the Dask cluster at {client.scheduler.address} ({cluster.worker_count(client)} workers)"
+        print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run {where}")
         failures = []
         if todo:
             prepare_worlds(todo)
-            sweep_kernel(out.resolve() / ".kernel")
-            os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"  # one thread per worker's kernel
+            sweep_kernel(_kernel_folder(out))
             bar = tqdm(total=len(todo), desc="runs", unit="run")
-            with ProcessPoolExecutor(workers) as pool:
-                futures = {pool.submit(execute, run): run for run in todo}
-                for future in as_completed(futures):
-                    run, result = futures[future], future.result()
-                    bar.write(_summary_line(run, result))
-                    bar.update()
-                    if not result["ok"]:
-                        failures.append(result)
+            finished = _local_results(todo, workers) if client is None else cluster.results(client, todo, execute)
+            for run, result in finished:
+                bar.write(_summary_line(run, result))
+                bar.update()
+                if not result["ok"]:
+                    failures.append(result)
             bar.close()
     return failures
+
+
+def _local_results(todo: list[Run], workers: int):
+    with ProcessPoolExecutor(workers) as pool:
+        futures = {pool.submit(execute, run): run for run in todo}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
 
 
 def runs_without_hard_split(out: Path) -> list[Path]:

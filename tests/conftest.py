@@ -1,3 +1,8 @@
+import os
+
+if os.environ.get("PYTEST_XDIST_WORKER"):  # one torch thread per test process (and the kernels it starts): no oversubscription
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
+
 import numpy as np
 import pytest
 

@@ -104,7 +104,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         for name in STALE:  # a rerun replaces the previous results; a failed one leaves none
             (run_dir / name).unlink(missing_ok=True)
         write_json(run_dir / "config.json", cfg.to_dict())
-    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    torch.set_num_threads(cfg.threads or int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1))
     t_start = time.perf_counter()
     data = datasets(cfg, progress)
     t_data = time.perf_counter()

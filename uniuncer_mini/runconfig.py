@@ -60,7 +60,7 @@ class RunConfig:
     seed: int = 0                    # model initialisation and batch order
     data_seed: int = 0               # world scenes: train (stream data_seed), val (+1), test (+2)
     device: str = "cpu"              # "cpu", or "cuda" where a GPU exists
-    threads: int = 0                 # torch CPU threads; 0: one per core (a sweep worker uses 1)
+    threads: int = 0                 # torch CPU threads; 0: OMP_NUM_THREADS if set, else one per core (a sweep worker uses 1)
     out: str = ""                    # run folder for config.json, metrics.json, log.csv, checkpoints ("" = none)
     world: dict = field(default_factory=dict)  # WorldConfig fields to override
     # --- overrides of the preset (None: the preset's value) --------------------------------------
