@@ -66,7 +66,6 @@ from uniuncer_mini import analysis
 from uniuncer_mini.plotting import draw_plan, draw_scene, draw_uncertainty
 from uniuncer_mini.run import hard_split, load_model, run_experiment, test_split
 from uniuncer_mini.runconfig import RunConfig
-from uniuncer_mini.scenario import EVENTS
 from uniuncer_mini.train import to_batch
 from uniuncer_mini.world import first_scenes
 
@@ -169,17 +168,7 @@ pd.DataFrame(table).set_index(["branch", "cause"]).round(3)
 
 # %%
 if cfg.uncer_gate:
-    frames = []
-    for split, data in splits.items():
-        weights = analysis.gate_weights(model, data)
-        valid = data["agent_class"] >= 0
-        scale = np.where(valid[..., None, None], data["agent_scale"], np.nan).reshape(len(valid), -1)
-        frames.append(pd.DataFrame({
-            "split": split, "event": [EVENTS[int(e)] for e in data["event"]],
-            "artefacts": (data["agent_artefact"] > 0).sum(1) + (data["phantom_kind"] >= 0).sum(1),
-            "agent scale": np.nanmean(np.where(np.isnan(scale).all(1, keepdims=True), 0.0, scale), 1),
-            "weights": list(weights)}))
-    scenes = pd.concat(frames, ignore_index=True).sort_values("agent scale")
+    scenes = analysis.gate_table(model, splits)
     stacked = np.stack(scenes["weights"])
     per_step = stacked if stacked.ndim == 2 else stacked.mean(-1)       # the ego gate: mean over its L features
     steps = [f"t-{per_step.shape[1] - 1 - i}" if i < per_step.shape[1] - 1 else "t" for i in range(per_step.shape[1])]

@@ -8,6 +8,7 @@ from uniuncer_mini import analysis
 from uniuncer_mini.config import WorldConfig
 from uniuncer_mini.laplace import pit
 from uniuncer_mini.model import MiniSparseDrive, ModelConfig
+from uniuncer_mini.scenario import EVENTS
 from uniuncer_mini.train import planning_anchors
 from uniuncer_mini.world import generate
 
@@ -61,3 +62,16 @@ def test_gate_weights_per_scene_and_step(model, hard_scenes):
     baseline = MiniSparseDrive(ModelConfig(), model.anchors)
     with pytest.raises(ValueError, match="no uncertainty-aware gate"):
         analysis.gate_weights(baseline, hard_scenes)
+
+
+def test_the_gate_table_has_each_scenes_weights_event_artefacts_and_scale(model, hard_scenes):
+    table = analysis.gate_table(model, {"hard": hard_scenes})
+    weights = analysis.gate_weights(model, hard_scenes)
+    assert list(table["agent scale"]) == sorted(table["agent scale"])
+    for i, row in table.iterrows():     # brute force, scene by scene
+        agents = [a for a in range(hard_scenes["agent_class"].shape[1]) if hard_scenes["agent_class"][i, a] >= 0]
+        scales = [hard_scenes["agent_scale"][i, a].ravel() for a in agents]
+        assert row["agent scale"] == pytest.approx(np.mean(np.concatenate(scales)) if agents else 0.0)
+        assert row["event"] == EVENTS[int(hard_scenes["event"][i])]
+        assert row["artefacts"] == int((hard_scenes["agent_artefact"][i] > 0).sum() + (hard_scenes["phantom_kind"][i] >= 0).sum())
+        np.testing.assert_array_equal(row["weights"], weights[i])

@@ -10,6 +10,7 @@ import torch
 
 from . import laplace
 from .matching import gather_matched
+from .scenario import EVENTS
 from .train import to_batch
 
 # why a vertex is noisier than its range alone makes it, per branch (the world's flags, sensor.py)
@@ -85,3 +86,19 @@ def gate_weights(model, data: dict, batch_size: int = 64) -> np.ndarray:
     weights = [model(to_batch(data, slice(start, start + batch_size)))["gate"].numpy()
                for start in range(0, len(data["raster"]), batch_size)]
     return np.concatenate(weights)
+
+
+def gate_table(model, splits: dict) -> pd.DataFrame:
+    """One row per scene of every split (name -> dataset): its gate weights (as gate_weights gives
+    them), event, number of artefacts (smeared or duplicated agents and phantoms) and the mean
+    true scale of its agents' vertices (0 for a scene without agents), sorted by that scale."""
+    frames = []
+    for split, data in splits.items():
+        valid = data["agent_class"] >= 0
+        scale = np.where(valid[..., None, None], data["agent_scale"], np.nan).reshape(len(valid), -1)
+        frames.append(pd.DataFrame({
+            "split": split, "event": [EVENTS[int(e)] for e in data["event"]],
+            "artefacts": (data["agent_artefact"] > 0).sum(1) + (data["phantom_kind"] >= 0).sum(1),
+            "agent scale": np.nanmean(np.where(np.isnan(scale).all(1, keepdims=True), 0.0, scale), 1),
+            "weights": list(gate_weights(model, data))}))
+    return pd.concat(frames, ignore_index=True).sort_values("agent scale", kind="stable")
