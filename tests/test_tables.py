@@ -1,4 +1,6 @@
 """The table compiler, the paired bootstrap and the comparisons, on hand-made sweeps."""
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -102,7 +104,11 @@ def test_a_comparison_of_sweeps_set_up_differently_says_so_first(tmp_path):
     assert "set up differently" in header and "test scenes: [50] in A, [40] in B" in header
     assert "within* each sweep" in header
     make_sweep(tmp_path / "c", {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]}, scenes=50)
-    assert "same preset, seeds, test scenes and threads" in tables.compare(tmp_path / "a", tmp_path / "c")
+    assert "same preset, schedule, seeds, test scenes and threads" in tables.compare(tmp_path / "a", tmp_path / "c")
+    for path in (tmp_path / "c").glob("runs/*/metrics.json"):   # the same preset, run after its schedule changed
+        path.write_text(json.dumps({**json.loads(path.read_text()), "schedule": {"epochs": 3}}))
+    header = tables.compare(tmp_path / "a", tmp_path / "c").split("|")[0]
+    assert """schedule: ['not recorded'] in A, ['{"epochs": 3}'] in B""" in header and "within* each sweep" in header
 
 
 def test_the_ladder_places_every_row_between_ego_status_and_ground_truth(tmp_path):

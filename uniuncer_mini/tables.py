@@ -357,8 +357,12 @@ def compare_with_paper(sweep: Path) -> pd.DataFrame:
 
 
 def _setup(info: dict, runs: pd.DataFrame) -> dict:
-    """What a sweep was run with, beyond its rows: preset, seeds, test scenes, threads."""
-    return {"preset": info.get("preset"), "seeds": sorted(int(x) for x in runs["seed"].unique()),
+    """What a sweep was run with, beyond its rows: preset (and the schedule its runs recorded;
+    "not recorded" for runs made before metrics.json held it), seeds, test scenes, threads."""
+    schedules = runs["schedule"] if "schedule" in runs else pd.Series([None] * len(runs))
+    return {"preset": info.get("preset"),
+            "schedule": sorted({json.dumps(s, sort_keys=True) if isinstance(s, dict) else "not recorded" for s in schedules}),
+            "seeds": sorted(int(x) for x in runs["seed"].unique()),
             "test scenes": sorted(int(x) for x in runs["test_scenes"].dropna().unique()),
             "torch threads": sorted(int(x) for x in runs["threads"].dropna().unique()) if "threads" in runs else []}
 
@@ -369,11 +373,12 @@ def setup_differences(a: Path, b: Path) -> list[str]:
     sa, sb = _setup(info_a, runs_a), _setup(info_b, runs_b)
     lines = [f"- {k}: {sa[k]} in A, {sb[k]} in B" for k in sa if sa[k] != sb[k]]
     if not lines:
-        return ["Both sweeps have the same preset, seeds, test scenes and threads: a difference is the rows' own "
+        return ["Both sweeps have the same preset, schedule, seeds, test scenes and threads: a difference is the rows' own "
                 "(or the code's, if it changed between the two)."]
     notes = []
-    if sa["preset"] != sb["preset"] or sa["test scenes"] != sb["test scenes"]:
-        notes.append("other presets train on other amounts of data and test on other scenes, so a difference of a row "
+    if sa["preset"] != sb["preset"] or sa["schedule"] != sb["schedule"] or sa["test scenes"] != sb["test scenes"]:
+        notes.append("other presets or schedules train on other amounts of data for other epochs (and may test on other "
+                     "scenes), so a difference of a row "
                      "between A and B mixes the preset's effect with the row's; only the differences between rows "
                      "*within* each sweep (the tables' Δ columns) can be attributed to the rows")
     if sa["seeds"] != sb["seeds"]:
