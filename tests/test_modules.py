@@ -86,10 +86,8 @@ def test_fusion_shapes_and_attention(fusion_input):
     assert weights.shape == (2, 7, 8) and torch.allclose(weights.sum(-1), torch.ones(2, 7))  # + the null key
     out_agent = fusion("agent", torch.randn(2, 3, 16), mu[:, :3, :5], b[:, :3, :5])
     assert out_agent.shape == (2, 3, 16)
-    # the fused queries depend on the scales, down to the floor a noiseless world's b = 0 sits on
+    # the fused queries depend on the scales
     assert not torch.allclose(out, fusion("map", q, mu, b * 3))
-    torch.testing.assert_close(fusion("map", q, mu, torch.zeros_like(b)), fusion("map", q, mu, torch.full_like(b, 0.01)))
-    assert not torch.allclose(fusion("map", q, mu, torch.zeros_like(b)), fusion("map", q, mu, torch.full_like(b, 0.02)))
 
 
 @pytest.mark.parametrize("record_weights", [False, True])

@@ -18,11 +18,6 @@ from torch import nn
 
 FUSION_INPUTS = ("vertices", "scale")
 POSITION_UNIT = 10.0  # metres; positions enter the encoder as mu / 10, scales as log b
-# A noiseless world (noise_mult 0) has b = 0, whose log is -inf; floored at 1 cm (a tenth of the
-# default world's smallest b, and under the b the reference's learned heads predict) the
-# encoder's input stays in range. With a floor of 1e-6 m (log -13.8) the sensor + true b row at
-# noise 0 planned 11 % worse (L2) than the same planner without the fusion.
-SCALE_FLOOR = 0.01
 
 
 class UncertaintyFusion(nn.Module):
@@ -43,7 +38,7 @@ class UncertaintyFusion(nn.Module):
 
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
-        log_b = torch.log(b.clamp_min(SCALE_FLOOR))
+        log_b = torch.log(b.clamp_min(1e-6))  # a noiseless world (noise_mult 0) has b = 0
         parts = [log_b] if self.fusion_input == "scale" else [mu / POSITION_UNIT, log_b]
         return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1))).amax(dim=-2))
 
