@@ -139,7 +139,6 @@ def sweep_kernel(folder: Path) -> str:
 
 def execute(run: Run) -> dict:
     """Execute notebook 03 for one run (in a worker process); never raises."""
-    import jupytext
     import papermill
 
     t0 = time.perf_counter()
@@ -153,9 +152,7 @@ def execute(run: Run) -> dict:
         # the kernel inherits this worker's stderr: its log lines go to the run folder, not the terminal
         with open(run.folder / "kernel.log", "w") as log:
             os.dup2(log.fileno(), 2)
-        papermill.execute_notebook(jupytext.read(NOTEBOOK), str(notebook), parameters=run.parameters(),
-                                   kernel_name=kernel, language="python", cwd=str(NOTEBOOK.parent),
-                                   progress_bar=False)
+        _execute_notebook(run, notebook, kernel)
         result["ok"] = is_complete(run)
         if not result["ok"]:
             result["error"] = "the notebook finished but metrics.json is missing or does not match the config"
@@ -170,6 +167,26 @@ def execute(run: Run) -> dict:
         (run.folder / "metrics.json").unlink(missing_ok=True)
     result["seconds"] = time.perf_counter() - t0
     return result
+
+
+KERNEL_STARTS = 3  # kernels started at the same moment can race for a port ("Address already in use")
+
+
+def _execute_notebook(run: Run, notebook: Path, kernel: str):
+    """papermill on notebook 03 for the run; a kernel that dies before it answers (the port race)
+    is started again, up to KERNEL_STARTS times."""
+    import jupytext
+    import papermill
+    for attempt in range(1, KERNEL_STARTS + 1):
+        try:
+            return papermill.execute_notebook(jupytext.read(NOTEBOOK), str(notebook), parameters=run.parameters(),
+                                              kernel_name=kernel, language="python", cwd=str(NOTEBOOK.parent),
+                                              progress_bar=False)
+        except RuntimeError as err:
+            if "Kernel died before replying to kernel_info" not in str(err) or attempt == KERNEL_STARTS:
+                raise
+            print(f"{run.run_id}: the kernel died while starting ({err}); starting it again", file=sys.stderr)
+            time.sleep(attempt)
 
 
 def _summary_line(run: Run, result: dict) -> str:

@@ -200,3 +200,27 @@ def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, mo
     write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
     monkeypatch.setitem(PRESETS, "smoke", {**PRESETS["smoke"], "planner_epochs": 5})  # the preset changed since
     assert not is_complete(run)
+
+
+def test_a_kernel_that_dies_while_starting_is_started_again(tmp_path, two_rows, monkeypatch):
+    import papermill
+    from ablations import runner
+    run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
+    calls = []
+
+    def flaky(*args, **kwargs):  # the port race of two kernels starting at once, then a notebook that runs
+        calls.append(kwargs["kernel_name"])
+        if len(calls) == 1:
+            raise RuntimeError("Kernel died before replying to kernel_info")
+    monkeypatch.setattr(papermill, "execute_notebook", flaky)
+    monkeypatch.setattr(runner.time, "sleep", lambda s: None)
+    result = runner.execute(run)
+    assert len(calls) == 2 and "Kernel died" not in (result["error"] or "")
+    calls.clear()
+
+    def dead(*args, **kwargs):
+        calls.append(kwargs["kernel_name"])
+        raise RuntimeError("Kernel died before replying to kernel_info")
+    monkeypatch.setattr(papermill, "execute_notebook", dead)
+    result = runner.execute(run)                      # a kernel that never starts: a failed run, reported
+    assert len(calls) == runner.KERNEL_STARTS and "Kernel died" in result["error"] and not result["ok"]
