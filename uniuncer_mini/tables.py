@@ -377,10 +377,10 @@ def setup_differences(a: Path, b: Path) -> list[str]:
                 "(or the code's, if it changed between the two)."]
     notes = []
     if sa["preset"] != sb["preset"] or sa["schedule"] != sb["schedule"] or sa["test scenes"] != sb["test scenes"]:
-        notes.append("other presets or schedules train on other amounts of data for other epochs (and may test on other "
-                     "scenes), so a difference of a row "
-                     "between A and B mixes the preset's effect with the row's; only the differences between rows "
-                     "*within* each sweep (the tables' Δ columns) can be attributed to the rows")
+        notes.append("other presets or schedules train on other amounts of data for other epochs (and may test on "
+                     "other scenes), so a difference of a row between A and B mixes the preset's effect with the "
+                     "row's; only the differences between rows *within* each sweep (the tables' Δ columns) can be "
+                     "attributed to the rows")
     if sa["seeds"] != sb["seeds"]:
         notes.append("other seeds: single-seed means carry seed-to-seed noise the intervals cannot show")
     if sa["torch threads"] != sb["torch threads"]:
