@@ -94,23 +94,29 @@ def points_in_any_polygon(points: np.ndarray, polygons: list[np.ndarray]) -> np.
 
 def polyline_lengths(pts: np.ndarray) -> np.ndarray:
     """Cumulative arc length (N,) of a polyline (N, 2), starting at 0."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
+    d = pts[1:] - pts[:-1]
+    out = np.zeros(len(pts))
+    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=out[1:])
+    return out
 
 
-def resample_polyline(pts: np.ndarray, n: int) -> np.ndarray:
-    """n points equally spaced by arc length along the polyline (N, 2), end points kept."""
-    s = polyline_lengths(pts)
+def resample_polyline(pts: np.ndarray, n: int, lengths: np.ndarray | None = None) -> np.ndarray:
+    """n points equally spaced by arc length along the polyline (N, 2), end points kept;
+    `lengths`: its polyline_lengths, where the caller has them."""
+    s = polyline_lengths(pts) if lengths is None else lengths
     if s[-1] <= 0:
         return np.repeat(pts[:1], n, axis=0)
     t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])], axis=1)
+    out = np.empty((n, 2))
+    out[:, 0] = np.interp(t, s, pts[:, 0])
+    out[:, 1] = np.interp(t, s, pts[:, 1])
+    return out
 
 
 def densify(pts: np.ndarray, spacing: float) -> np.ndarray:
     """Resample a polyline (N, 2) to points about `spacing` apart."""
-    length = polyline_lengths(pts)[-1]
-    return resample_polyline(pts, max(2, int(np.ceil(length / spacing)) + 1))
+    s = polyline_lengths(pts)
+    return resample_polyline(pts, max(2, int(np.ceil(s[-1] / spacing)) + 1), s)
 
 
 def clip_polyline(pts: np.ndarray, x_range, y_range, spacing: float = 0.5, min_length: float = 2.0) -> list[np.ndarray]:

@@ -80,9 +80,16 @@ def lane_change_path(path_a: np.ndarray, path_b: np.ndarray, s_start: float, len
     return build_path([np.concatenate([path_a[:i0], blend, rest])], extend=0.0) if len(rest) > 1 else path_a
 
 
-def _curvature(path: np.ndarray) -> np.ndarray:
-    heading = np.unwrap(np.arctan2(*np.gradient(path, axis=0).T[::-1]))
-    return np.abs(np.gradient(heading)) / PATH_STEP
+def _curvature(paths: np.ndarray) -> np.ndarray:
+    """|d heading / d s| (..., P) of paths (..., P, 2) sampled PATH_STEP apart."""
+    tangent = np.gradient(paths, axis=-2)
+    heading = np.unwrap(np.arctan2(tangent[..., 1], tangent[..., 0]))
+    return np.abs(np.gradient(heading, axis=-1)) / PATH_STEP
+
+
+def _bounded(x, lo, hi):
+    """np.clip without its Python overhead (this loop runs on arrays of a few dozen elements)."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray, light_change: float,
@@ -95,13 +102,18 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     # only the stretch of each path a vehicle can reach in the simulated time (plus look-ahead) matters
     first = np.array([max(0, int(v.s / PATH_STEP) - 5) for v in vehicles])
     cut = [v.path[f:f + PATH_KEEP] for v, f in zip(vehicles, first)]
-    P = max(len(c) for c in cut)
+    lengths = np.array([len(c) for c in cut])
+    P = int(lengths.max())
     paths = np.stack([np.concatenate([c, np.repeat(c[-1:], P - len(c), 0)]) for c in cut])
-    curv = np.stack([np.pad(_curvature(c), (0, P - len(c))) for c in cut])
+    curv = np.zeros((V, P))
+    for n in np.unique(lengths):  # paths of one length at a time: each path's own ends count
+        same = np.flatnonzero(lengths == n)
+        curv[same, :n] = _curvature(paths[same, :n])
     s = np.array([v.s for v in vehicles]) - first * PATH_STEP
-    idx = np.clip((s / PATH_STEP).astype(int), 0, P - 2)
-    xy = paths[np.arange(V), idx].copy()
-    tangent = paths[np.arange(V), idx + 1] - paths[np.arange(V), idx]
+    rows = np.arange(V)
+    idx = _bounded((s / PATH_STEP).astype(int), 0, P - 2)
+    xy = paths[rows, idx].copy()
+    tangent = paths[rows, idx + 1] - paths[rows, idx]
     yaw = np.arctan2(tangent[:, 1], tangent[:, 0])
     offsets = np.array([x.start_offset for x in vehicles])
     xy += offsets[:, None] * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
@@ -113,15 +125,22 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     wheelbase = 0.6 * length
     stop_s = np.array([x.stop_s for x in vehicles]) - first * PATH_STEP
     group = np.array([x.light_group for x in vehicles])
+    has_light, light_slot = group >= 0, np.maximum(group, 0)
     brake_at = np.array([x.brake_at for x in vehicles])
     brake_decel = np.array([x.brake_decel for x in vehicles])
-    rows = np.arange(V)
     W = len(walkers)
     w_start = np.array([w.start for w in walkers]).reshape(W, 2)
     w_vel = np.array([w.velocity for w in walkers]).reshape(W, 2)
     w_from = np.array([w.walk_from for w in walkers])
     w_width = np.array([w.width for w in walkers])
+    w_yaw = np.arctan2(w_vel[:, 1], w_vel[:, 0])
+    w_speed = np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1])
+    obs_half_w = np.concatenate([width, w_width]) / 2
+    obs_half_l = np.concatenate([length / 2, w_width / 2])
+    corridor_half_w = width / 2 + 0.35
+    expert_half_w = width[:1] / 2 + expert_margin
     window = np.arange(LOOK_AHEAD_POINTS) * CORRIDOR_STRIDE
+    near_points, bend_points = np.arange(-2, 6), np.arange(0, 25, 2)
     taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
 
     rec_v = np.zeros((N_RECORDS, V, 4))
@@ -132,63 +151,59 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         t = T_START + step * DT
         state = light_states(lights, light_change, t)
         walking = t >= w_from
-        w_xy = w_start + w_vel * np.clip(t - w_from, 0, None)[:, None]
+        w_xy = w_start + w_vel * np.maximum(t - w_from, 0)[:, None]
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY
-            rec_v[k] = np.stack([xy[:, 0], xy[:, 1], yaw, v], axis=1)
-            w_yaw = np.arctan2(w_vel[:, 1], w_vel[:, 0])
-            rec_w[k] = np.stack([w_xy[:, 0], w_xy[:, 1], w_yaw, np.where(walking, np.linalg.norm(w_vel, axis=1), 0)], 1)
+            rec_v[k, :, 0], rec_v[k, :, 1], rec_v[k, :, 2], rec_v[k, :, 3] = xy[:, 0], xy[:, 1], yaw, v
+            rec_w[k, :, :2], rec_w[k, :, 2], rec_w[k, :, 3] = w_xy, w_yaw, np.where(walking, w_speed, 0)
             rec_l[k] = state
         if step == n_steps:
             break
         # progress along the own path: nearest point in a small window around the last one
-        local = np.clip(idx[:, None] + np.arange(-2, 6), 0, P - 1)
+        local = _bounded(idx[:, None] + near_points, 0, P - 1)
         rel = paths[rows[:, None], local] - xy[:, None]
-        idx = np.clip(local[rows, (rel * rel).sum(-1).argmin(1)], 0, P - 2)
+        idx = np.minimum(local[rows, (rel * rel).sum(-1).argmin(1)], P - 2)
         s = idx * PATH_STEP
         # obstacles: every vehicle and walker now; for the expert also where agents are heading
         heading = np.stack([np.cos(yaw), np.sin(yaw)], 1)
         vel = heading * v[:, None]
-        w_v = w_vel * walking[:, None]
         obs_xy = np.concatenate([xy, w_xy])
-        obs_vel = np.concatenate([vel, w_v])
-        obs_half_w = np.concatenate([width, w_width]) / 2
-        obs_half_l = np.concatenate([length / 2, w_width / 2])
-        win = np.clip(idx[:, None] + window, 0, P - 1)                 # (V, K)
-        win_pts = paths[rows[:, None], win]                  # (V, K, 2)
+        obs_vel = np.concatenate([vel, w_vel * walking[:, None]])
+        win = np.minimum(idx[:, None] + window, P - 1)                 # (V, K)
+        win_pts = paths[rows[:, None], win]                            # (V, K, 2)
         gap, lead_v = _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
-                                     width / 2 + 0.35, length / 2, exclude=np.arange(V))
+                                     corridor_half_w, length / 2, exclude=rows)
         # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane
         watch = ((obs_xy[1:] - xy[0]) @ heading[0]) > 0
         pred_xy = (obs_xy[None, 1:] + taus[:, None, None] * obs_vel[None, 1:])[:, watch].reshape(-1, 2)
         n_watch = int(watch.sum())
         g_pred, _ = _corridor_gaps(win_pts[:1], win[:1], s[:1], pred_xy, np.zeros_like(pred_xy),
                                     np.tile(obs_half_w[1:][watch], len(taus)), np.tile(obs_half_l[1:][watch], len(taus)),
-                                    width[:1] / 2 + expert_margin, length[:1] / 2, exclude=None,
+                                    expert_half_w, length[:1] / 2, exclude=None,
                                     reach=(max(v[0], 4.0) * (np.repeat(taus, n_watch) + 1.0) + 6.0))
         if g_pred[0] < gap[0]:
             gap[0], lead_v[0] = g_pred[0], 0.0
         # lights: red, or yellow and still able to stop comfortably, act as a stopped obstacle
         ahead = stop_s - s - length / 2
-        light = np.where(group >= 0, state[np.clip(group, 0, None)] if len(state) else 0, 0)
+        light = np.where(has_light, state[light_slot], 0) if len(state) else np.zeros(V, int)
         stop = (ahead > -0.5) & ((light == 2) | ((light == 1) & (ahead > v ** 2 / (2 * 3.0))))
         stop_gap = np.where(stop, np.maximum(ahead, 0.05), np.inf)
         lead_v = np.where(stop_gap < gap, 0.0, lead_v)
         gap = np.minimum(gap, stop_gap)
         # desired speed, slower where the path bends ahead (lateral acceleration <= 2 m/s^2)
-        kappa = np.take_along_axis(curv, np.clip(idx[:, None] + np.arange(0, 25, 2), 0, P - 1), 1).max(1)
+        kappa = curv[rows[:, None], np.minimum(idx[:, None] + bend_points, P - 1)].max(1)
         v_goal = np.minimum(v_des, np.sqrt(2.0 / np.maximum(kappa, 1e-4)))
         acc = idm(v, v_goal, gap, v - lead_v)
         acc = np.where(t >= brake_at, -brake_decel, acc)
         # pure pursuit on the path, kinematic bicycle step
         ld = np.maximum(4.0, 0.9 * v)
-        target = paths[rows, np.clip(idx + np.round(ld / PATH_STEP).astype(int), 0, P - 1)]
+        target = paths[rows, np.minimum(idx + np.round(ld / PATH_STEP).astype(int), P - 1)]
         rel = target - xy
         alpha = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
-        steer = np.clip(np.arctan2(2 * wheelbase * np.sin(alpha), ld), -0.6, 0.6)
+        steer = _bounded(np.arctan2(2 * wheelbase * np.sin(alpha), ld), -0.6, 0.6)
         xy = xy + heading * (v * DT)[:, None]
         yaw = yaw + v / wheelbase * np.tan(steer) * DT
-        v = np.clip(v + acc * DT, 0.0, None)
+        v = np.maximum(v + acc * DT, 0.0)
     return rec_v, rec_w, rec_l
 
 
@@ -198,24 +213,24 @@ def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, hal
     obstacle's speed along the path. win_pts (V, K, 2) are path points ahead of each vehicle."""
     if not len(obs_xy):
         return np.full(len(s), np.inf), np.zeros(len(s))
-    dx = win_pts[:, :, None, 0] - obs_xy[None, None, :, 0]
-    dy = win_pts[:, :, None, 1] - obs_xy[None, None, :, 1]
+    dx = win_pts[:, :, None, 0] - obs_xy[:, 0]
+    dy = win_pts[:, :, None, 1] - obs_xy[:, 1]
     d2 = dx * dx + dy * dy                                                     # (V, K, O)
     k = d2.argmin(axis=1)                                                      # (V, O)
-    lateral = np.sqrt(np.take_along_axis(d2, k[:, None], 1)[:, 0])
-    along = np.take_along_axis(win, k, 1) * PATH_STEP - s[:, None]
-    inside = (lateral < half_width[:, None] + obs_half_w[None]) & (along > 0)
+    rows = np.arange(len(s))
+    lateral = np.sqrt(d2.min(axis=1))
+    along = win[rows[:, None], k] * PATH_STEP - s[:, None]
+    inside = (lateral < half_width[:, None] + obs_half_w) & (along > 0)
     if exclude is not None:
         inside[np.arange(len(exclude)), exclude] = False
     if reach is not None:
-        inside &= along < reach[None]
-    gaps = np.where(inside, along - half_length[:, None] - obs_half_l[None], np.inf)
+        inside &= along < reach
+    gaps = np.where(inside, along - half_length[:, None] - obs_half_l, np.inf)
     j = gaps.argmin(axis=1)
-    rows = np.arange(len(j))
     gap = gaps[rows, j]
-    kj = np.clip(k[rows, j], 0, win_pts.shape[1] - 2)
+    kj = np.minimum(k[rows, j], win_pts.shape[1] - 2)
     tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    tangent /= np.maximum(np.sqrt(tangent[:, 0] * tangent[:, 0] + tangent[:, 1] * tangent[:, 1]), 1e-9)[:, None]
     lead_v = np.maximum((obs_vel[j] * tangent).sum(1), 0.0)
     return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
 
