@@ -88,7 +88,11 @@ def points_in_any_polygon(points: np.ndarray, polygons: list[np.ndarray]) -> np.
     """(N,) True where a point (N, 2) lies inside at least one polygon (each (P, 2)); edges count."""
     inside = np.zeros(len(points), dtype=bool)
     for poly in polygons:
-        inside |= Path(poly).contains_points(points, radius=1e-6) | Path(poly[::-1]).contains_points(points, radius=1e-6)
+        rest = np.flatnonzero(~inside)  # only the points no polygon holds yet
+        if not len(rest):
+            break
+        pts = points[rest]
+        inside[rest] = Path(poly).contains_points(pts, radius=1e-6) | Path(poly[::-1]).contains_points(pts, radius=1e-6)
     return inside
 
 
@@ -101,12 +105,13 @@ def polyline_lengths(pts: np.ndarray) -> np.ndarray:
 
 
 def resample_polyline(pts: np.ndarray, n: int, lengths: np.ndarray | None = None) -> np.ndarray:
-    """n points equally spaced by arc length along the polyline (N, 2), end points kept;
+    """n >= 2 points equally spaced by arc length along the polyline (N, 2), end points kept;
     `lengths`: its polyline_lengths, where the caller has them."""
     s = polyline_lengths(pts) if lengths is None else lengths
     if s[-1] <= 0:
         return np.repeat(pts[:1], n, axis=0)
-    t = np.linspace(0.0, s[-1], n)
+    t = np.arange(n) * (s[-1] / (n - 1))  # np.linspace(0, s[-1], n) without its Python overhead
+    t[-1] = s[-1]
     out = np.empty((n, 2))
     out[:, 0] = np.interp(t, s, pts[:, 0])
     out[:, 1] = np.interp(t, s, pts[:, 1])
@@ -126,8 +131,10 @@ def clip_polyline(pts: np.ndarray, x_range, y_range, spacing: float = 0.5, min_l
               (dense[:, 1] >= y_range[0]) & (dense[:, 1] <= y_range[1]))
     if not inside.any():
         return []
-    edges = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    padded = np.zeros(len(inside) + 2, dtype=bool)
+    padded[1:-1] = inside
+    flips = np.flatnonzero(padded[1:] != padded[:-1])  # alternately the start and the end of a run inside
+    starts, stops = flips[::2], flips[1::2]
     return [dense[a:b] for a, b in zip(starts, stops) if (b - a - 1) * spacing >= min_length]
 
 

@@ -16,6 +16,7 @@ N_HIST, N_FUT = 4, 6
 MAX_PHANTOMS = 8
 MAX_DRIVABLE, DRIVABLE_POINTS = 8, 128
 MAX_STOP_LINES = 8
+NEXT_CORNER = [1, 2, 3, 0]  # corner k's outline runs to corner k + 1
 COMMANDS = ("left", "straight", "right")  # one-hot slots 0..2 of ego status; slot 3 = unknown
 
 
@@ -33,20 +34,28 @@ def _in_bev(cfg, pts, margin=0.0):
 
 def _polylines(cfg, lines, origin, yaw0, limit):
     """Clip world polylines to the BEV in the ego frame, resample each part to N_POINTS."""
+    if not lines:
+        return []
+    sizes = np.array([len(pts) for _, pts in lines])
+    starts = np.cumsum(sizes) - sizes
+    local_all = to_frame(np.concatenate([pts for _, pts in lines]), origin, yaw0)  # all lines in one call
+    near_all = _in_bev(cfg, local_all, 3)
     out = []
-    for key, pts in lines:
-        local = to_frame(pts, origin, yaw0)
-        near = np.flatnonzero(_in_bev(cfg, local, 3))
-        if not len(near):
-            continue
+    for m in np.flatnonzero(np.add.reduceat(near_all, starts)):
+        key, pts = lines[m]
+        local = local_all[starts[m]:starts[m] + sizes[m]]
+        near = np.flatnonzero(near_all[starts[m]:starts[m] + sizes[m]])
         closed = np.array_equal(pts[0], pts[-1])  # crossings repeat their first corner
         if closed and _in_bev(cfg, local).all():
             out.append((key, resample_polyline(local, N_POINTS)))
             continue
         for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
             out.append((key, resample_polyline(part, N_POINTS)))
-    out.sort(key=lambda kp: np.linalg.norm(kp[1], axis=1).min())
-    return out[:limit]
+    if not out:
+        return []
+    parts = np.array([p for _, p in out])
+    nearest = np.sqrt((parts * parts).sum(-1)).min(1)
+    return [out[k] for k in np.argsort(nearest, kind="stable")[:limit]]
 
 
 def _ego_status(ego: np.ndarray) -> np.ndarray:
@@ -220,28 +229,27 @@ def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, ph
     corner_w = evidence_weight(scale[:, :4])                        # (n, 4)
     centre_w = evidence_weight(scale[:, 4])
     sizes = sample["agent_size"][:n]
+    vulnerable = (classes == 2) | (classes == 3)
+    groups = [(base, group, corner_w[group].reshape(-1), corner_w[group][:, NEXT_CORNER].reshape(-1), centre_w[group])
+              for group, base in ((~vulnerable, 4), (vulnerable, 8)) if group.any()]
     for t in range(N_HIST):  # past frames: the same noise model around the past true vertices
         if t == CURRENT:
             v = sample["agent_noisy"][:n]
         else:
             v = box_to_vertices(np.concatenate([past_poses[:, t, :2], sizes, past_poses[:, t, 2:3]], 1))
             v = v + rng.laplace(0.0, scale)
-        vulnerable = np.isin(classes, (2, 3))
-        for group, base in ((~vulnerable, 4), (vulnerable, 8)):
-            if not group.any():
-                continue
+        for base, group, w_from, w_to, w_centre in groups:
             c = v[group, :4]
-            r.segments(base + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), corner_w[group].reshape(-1),
-                       np.roll(corner_w[group], -1, 1).reshape(-1))
-            r.points(base + t, v[group, 4], centre_w[group])
+            r.segments(base + t, c.reshape(-1, 2), c[:, NEXT_CORNER].reshape(-1, 2), w_from, w_to)
+            r.points(base + t, v[group, 4], w_centre)
         if stage2:
             smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
             vel = sample["agent_velocity"][smeared]
             for lag in (0.3, 0.6, 0.9):  # motion blur: ghost copies along the velocity
                 c = v[smeared, :4] - lag * vel[:, None]
-                r.segments(4 + t, c.reshape(-1, 2), np.roll(c, -1, 1).reshape(-1, 2), 0.6)
+                r.segments(4 + t, c.reshape(-1, 2), c[:, NEXT_CORNER].reshape(-1, 2), 0.6)
             if len(phantoms):
                 pc = box_corners(phantoms[:, 0], phantoms[:, 1], phantoms[:, 2], phantoms[:, 3], phantoms[:, 4])
-                r.segments(4 + t, pc.reshape(-1, 2), np.roll(pc, -1, 1).reshape(-1, 2), 1.0)
+                r.segments(4 + t, pc.reshape(-1, 2), pc[:, NEXT_CORNER].reshape(-1, 2), 1.0)
                 r.points(4 + t, phantoms[:, :2], 1.0)
     return r.render(len(CHANNELS))

@@ -102,18 +102,20 @@ class Raster:
         going linearly from weight_a at a to weight_b at b (default: weight_a all along)."""
         if not len(a):
             return
-        n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / SAMPLE_SPACING).astype(int))
+        d = b - a
+        n = np.maximum(1, np.ceil(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) / SAMPLE_SPACING).astype(int))
         seg = np.repeat(np.arange(len(a)), n)
-        frac = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
-        pts = a[seg] + (b - a)[seg] * frac[:, None]
+        n_seg = n[seg]
+        frac = (np.arange(len(seg)) - (np.cumsum(n) - n)[seg]) / n_seg
+        pts = a[seg] + d[seg] * frac[:, None]
         wa = np.broadcast_to(np.asarray(weight_a, float), len(a))[seg]
         wb = wa if weight_b is None else np.broadcast_to(np.asarray(weight_b, float), len(a))[seg]
-        self.points(channel, pts, wa + (wb - wa) * frac)
+        self.chunks.append((channel, pts, wa + (wb - wa) * frac))
 
     def render(self, n_channels: int) -> np.ndarray:
         out = np.zeros(n_channels * self.h * self.w)
         if self.chunks:
-            ch = np.concatenate([np.full(len(p), c) for c, p, _ in self.chunks])
+            ch = np.repeat([c for c, _, _ in self.chunks], [len(p) for _, p, _ in self.chunks])
             pts = np.concatenate([p for _, p, _ in self.chunks])
             wts = np.concatenate([w for _, _, w in self.chunks])
             u = (pts[:, 0] - self.x0) / self.res - 0.5
@@ -126,5 +128,5 @@ class Raster:
                 flat = (ch[ok] * self.h + i[ok]) * self.w + j[ok]
                 out += np.bincount(flat, weights=(wts * wt)[ok], minlength=out.size)
         # about 3 samples fall on a pixel a line crosses: a line of full evidence reaches about half
-        # the scale, so where lines meet (a corner) their evidence adds up instead of clipping
-        return np.clip(out * (255 / 3.0), 0, 255).astype(np.uint8).reshape(n_channels, self.h, self.w)
+        # the scale, so where lines meet (a corner) their evidence adds up instead of clipping (out >= 0)
+        return np.minimum(out * (255 / 3.0), 255).astype(np.uint8).reshape(n_channels, self.h, self.w)
