@@ -52,19 +52,25 @@ class RoadMap:
                 yield k, pts
 
 
-def offset(ref: np.ndarray, d: float) -> np.ndarray:
-    """Polyline offset by d metres to the left of its direction."""
+def left_normals(ref: np.ndarray) -> np.ndarray:
+    """Unit normals (P, 2) to the left of a polyline's direction at each of its points."""
     t = np.gradient(ref, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
-    return ref + d * np.stack([-t[:, 1], t[:, 0]], axis=1)
+    return np.stack([-t[:, 1], t[:, 0]], axis=1)
+
+
+def offset(ref: np.ndarray, d: float, normals: np.ndarray | None = None) -> np.ndarray:
+    """Polyline offset by d metres to the left of its direction (normals: its left_normals, if known)."""
+    return ref + d * (left_normals(ref) if normals is None else normals)
 
 
 def add_road(m: RoadMap, ref: np.ndarray, n_fwd: int, n_bwd: int, boundary_left=True, boundary_right=True):
     """A two-way road along the dense reference line: n_fwd lanes to its right in its direction,
     n_bwd to its left against it. Returns (forward lane ids right->left... from the centre outwards, backward ids)."""
     w = LANE_WIDTH
-    fwd = [m.add_lane(offset(ref, -(k + 0.5) * w)) for k in range(n_fwd)]          # k=0 next to the centre
-    bwd = [m.add_lane(offset(ref, (k + 0.5) * w)[::-1]) for k in range(n_bwd)]
+    normals = left_normals(ref)  # every line of the road is offset from ref
+    fwd = [m.add_lane(offset(ref, -(k + 0.5) * w, normals)) for k in range(n_fwd)]          # k=0 next to the centre
+    bwd = [m.add_lane(offset(ref, (k + 0.5) * w, normals)[::-1]) for k in range(n_bwd)]
     for group in (fwd, bwd):  # neighbours: the lane nearer the centre is the left one
         for k, lane in enumerate(group):
             left = group[k - 1] if k > 0 else -1
@@ -72,14 +78,14 @@ def add_road(m: RoadMap, ref: np.ndarray, n_fwd: int, n_bwd: int, boundary_left=
             m.lanes[lane].neighbours = (left, right)
     for k in range(-n_fwd + 1, n_bwd):  # dividers between adjacent lanes, the centre line included
         if not (k == 0 and (n_fwd == 0 or n_bwd == 0)):
-            m.dividers.append(offset(ref, k * w))
-    left_edge, right_edge = offset(ref, n_bwd * w), offset(ref, -n_fwd * w)
+            m.dividers.append(offset(ref, k * w, normals))
+    left_edge, right_edge = offset(ref, n_bwd * w, normals), offset(ref, -n_fwd * w, normals)
     if boundary_left:
         m.boundaries.append(left_edge)
     if boundary_right:
         m.boundaries.append(right_edge)
     m.drivable.append(np.concatenate([right_edge, left_edge[::-1]]))
-    m.sidewalks += [offset(ref, n_bwd * w + 1.5), offset(ref, -n_fwd * w - 1.5)]
+    m.sidewalks += [offset(ref, n_bwd * w + 1.5, normals), offset(ref, -n_fwd * w - 1.5, normals)]
     return fwd, bwd
 
 
@@ -212,14 +218,16 @@ def merge(rng) -> RoadMap:
     r = m.add_lane(ramp, successors=[rightmost])  # the ramp ends on the rightmost lane
     m.lanes[r].neighbours = (rightmost, -1)
     m.lanes[rightmost].neighbours = (m.lanes[rightmost].neighbours[0], -1)
-    ramp_right = offset(densify(ramp, 1.0), -w / 2)
-    ramp_left = offset(densify(ramp, 1.0), w / 2)
+    ramp_dense = densify(ramp, 1.0)
+    ramp_normals = left_normals(ramp_dense)
+    ramp_right = offset(ramp_dense, -w / 2, ramp_normals)
+    ramp_left = offset(ramp_dense, w / 2, ramp_normals)
     m.drivable.append(np.concatenate([ramp_right, ramp_left[::-1]]))
     edge = -n_fwd * w
     m.boundaries += [ramp_right, line((-REACH, edge), (x_par - 10, edge)), line((x_end + 30, edge), (REACH, edge))]
     m.boundaries.append(offset(densify(ramp_in, 1.0), w / 2))
     m.dividers.append(line((x_par, edge), (x_end, edge)))
-    m.sidewalks.append(offset(densify(ramp, 1.0), -w / 2 - 1.5))
+    m.sidewalks.append(offset(ramp_dense, -w / 2 - 1.5, ramp_normals))
     s_par = polyline_lengths(m.lanes[r].centre)[np.argmin(np.abs(m.lanes[r].centre[:, 0] - x_par))]
     m.ego_starts = [(r, s_par - 5, s_par + 20), (rightmost, REACH - 5 + x_par, REACH + 15 + x_par)]
     m.speed_limit = float(rng.uniform(10, 15))

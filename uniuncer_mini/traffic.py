@@ -61,9 +61,8 @@ def build_path(centres: list[np.ndarray], extend: float = 200.0) -> np.ndarray:
     pts = np.concatenate([c if k == 0 else c[1:] for k, c in enumerate(centres)])
     d = pts[-1] - pts[-2]
     pts = np.concatenate([pts, [pts[-1] + d / np.linalg.norm(d) * extend]])
-    length = polyline_lengths(pts)[-1]
-    t = np.arange(0.0, length, PATH_STEP)
     s = polyline_lengths(pts)
+    t = np.arange(0.0, s[-1], PATH_STEP)
     return np.stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])], axis=1)
 
 
@@ -213,12 +212,12 @@ def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, hal
     obstacle's speed along the path. win_pts (V, K, 2) are path points ahead of each vehicle."""
     if not len(obs_xy):
         return np.full(len(s), np.inf), np.zeros(len(s))
-    dx = win_pts[:, :, None, 0] - obs_xy[:, 0]
-    dy = win_pts[:, :, None, 1] - obs_xy[:, 1]
-    d2 = dx * dx + dy * dy                                                     # (V, K, O)
-    k = d2.argmin(axis=1)                                                      # (V, O)
+    dx = win_pts[:, None, :, 0] - obs_xy[:, 0, None]
+    dy = win_pts[:, None, :, 1] - obs_xy[:, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (V, O, K): K contiguous
+    k = d2.argmin(axis=2)                                                      # (V, O)
     rows = np.arange(len(s))
-    lateral = np.sqrt(d2.min(axis=1))
+    lateral = np.sqrt(d2.min(axis=2))
     along = win[rows[:, None], k] * PATH_STEP - s[:, None]
     inside = (lateral < half_width[:, None] + obs_half_w) & (along > 0)
     if exclude is not None:
