@@ -151,7 +151,10 @@ def to_frame(points: np.ndarray, origin_xy: np.ndarray, origin_yaw: float) -> np
     """Express world points (..., 2) in the frame at origin_xy with heading origin_yaw."""
     c, s = np.cos(origin_yaw), np.sin(origin_yaw)
     d = points - origin_xy
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    out = np.empty(d.shape, np.result_type(d, c))
+    out[..., 0] = c * d[..., 0] + s * d[..., 1]
+    out[..., 1] = -s * d[..., 0] + c * d[..., 1]
+    return out
 
 
 def wrap_angle(a):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import WorldConfig
-from .geometry import box_corners, box_to_vertices, clip_polyline, polyline_lengths, resample_polyline, to_frame, wrap_angle
+from .geometry import box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame, wrap_angle
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
 from .sensor import CHANNELS, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
@@ -151,8 +151,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     for ln in road.lanes:
         if ln.stop_s is None:
             continue
-        s = polyline_lengths(ln.centre)
-        i = int(np.searchsorted(s, ln.stop_s))
+        i = int(np.searchsorted(ln.arc_length, ln.stop_s))
         p, t = ln.centre[i], ln.centre[i + 1] - ln.centre[i]
         nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t) * 1.75
         world_seg = np.stack([p - nrm, p + nrm])

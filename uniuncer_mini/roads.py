@@ -7,6 +7,7 @@ polygons, stop lines with traffic-light groups, and where pedestrians may walk. 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -26,6 +27,11 @@ class Lane:
     stop_s: float | None = None  # arc length of this lane's stop line, if any
     light_group: int = -1        # traffic-light group controlling the stop line (-1: none; yield)
     neighbours: tuple = (-1, -1)  # (left, right) parallel lanes of the same direction, for lane changes
+
+    @cached_property
+    def arc_length(self) -> np.ndarray:
+        """(P,) cumulative length (m) along the centre line, 0 at its start."""
+        return polyline_lengths(self.centre)
 
 
 @dataclass
@@ -151,7 +157,7 @@ def _junction(m: RoadMap, rng, arms: list, n_lanes: int, lights: bool, with_cros
         fwd, bwd = add_road(m, ref, n_lanes, n_lanes)
         incoming[a], outgoing[a] = fwd, bwd
         for lane in fwd:
-            length = polyline_lengths(m.lanes[lane].centre)[-1]
+            length = m.lanes[lane].arc_length[-1]
             m.lanes[lane].stop_s = length - stop_back
             m.lanes[lane].light_group = (a % 2) if lights else -1
         if with_crossings:
@@ -228,7 +234,7 @@ def merge(rng) -> RoadMap:
     m.boundaries.append(offset(densify(ramp_in, 1.0), w / 2))
     m.dividers.append(line((x_par, edge), (x_end, edge)))
     m.sidewalks.append(offset(ramp_dense, -w / 2 - 1.5, ramp_normals))
-    s_par = polyline_lengths(m.lanes[r].centre)[np.argmin(np.abs(m.lanes[r].centre[:, 0] - x_par))]
+    s_par = m.lanes[r].arc_length[np.argmin(np.abs(m.lanes[r].centre[:, 0] - x_par))]
     m.ego_starts = [(r, s_par - 5, s_par + 20), (rightmost, REACH - 5 + x_par, REACH + 15 + x_par)]
     m.speed_limit = float(rng.uniform(10, 15))
     return m

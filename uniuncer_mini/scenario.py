@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import LAYOUTS, WorldConfig
-from .geometry import ego_box_corners, points_in_any_polygon, polyline_lengths, to_frame, trajectory_collisions
+from .geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
 from .roads import BUILDERS, LANE_WIDTH, RoadMap
 from .traffic import (CLASS_SIZE, PATH_STEP, T_START, Vehicle, Walker, build_path, lane_change_path,
                       simulate)
@@ -66,7 +66,7 @@ def _stop_on_path(road: RoadMap, route: list[int], veh: Vehicle):
         if lane.stop_s is not None and offset + lane.stop_s > veh.s:
             veh.stop_s, veh.light_group = offset + lane.stop_s, lane.light_group
             return
-        offset += polyline_lengths(lane.centre)[-1]
+        offset += lane.arc_length[-1]
 
 
 def build_scene(cfg: WorldConfig, rng: np.random.Generator, split: str = "stage1") -> RawScene:
