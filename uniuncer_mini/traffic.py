@@ -132,8 +132,6 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     w_vel = np.array([w.velocity for w in walkers]).reshape(W, 2)
     w_from = np.array([w.walk_from for w in walkers])
     w_width = np.array([w.width for w in walkers])
-    w_yaw = np.arctan2(w_vel[:, 1], w_vel[:, 0])
-    w_speed = np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1])
     obs_half_w = np.concatenate([width, w_width]) / 2
     obs_half_l = np.concatenate([length / 2, w_width / 2])
     corridor_half_w = width / 2 + 0.35
@@ -142,22 +140,25 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     near_points, bend_points = np.arange(-2, 6), np.arange(0, 25, 2)
     taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
 
-    rec_v = np.zeros((N_RECORDS, V, 4))
-    rec_w = np.zeros((N_RECORDS, W, 4))
-    rec_l = np.zeros((N_RECORDS, len(lights)), dtype=np.int8)
+    # walkers and lights do not react: their whole run at once
     n_steps = (N_RECORDS - 1) * RECORD_EVERY
-    for step in range(n_steps + 1):
-        t = T_START + step * DT
-        state = light_states(lights, light_change, t)
-        walking = t >= w_from
-        w_xy = w_start + w_vel * np.maximum(t - w_from, 0)[:, None]
+    times = T_START + np.arange(n_steps + 1) * DT
+    walking = times[:, None] >= w_from                                           # (steps, W)
+    w_xy_all = w_start + w_vel * np.maximum(times[:, None] - w_from, 0)[..., None]
+    w_vel_all = w_vel * walking[..., None]
+    states = np.array([light_states(lights, light_change, t) for t in times], np.int8).reshape(len(times), len(lights))
+    rec_w = np.zeros((N_RECORDS, W, 4))
+    rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
+    rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
+    rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1]), 0)
+    rec_v = np.zeros((N_RECORDS, V, 4))
+    for step, t in enumerate(times.tolist()):
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY
             rec_v[k, :, 0], rec_v[k, :, 1], rec_v[k, :, 2], rec_v[k, :, 3] = xy[:, 0], xy[:, 1], yaw, v
-            rec_w[k, :, :2], rec_w[k, :, 2], rec_w[k, :, 3] = w_xy, w_yaw, np.where(walking, w_speed, 0)
-            rec_l[k] = state
         if step == n_steps:
             break
+        state, w_xy = states[step], w_xy_all[step]
         # progress along the own path: nearest point in a small window around the last one
         local = _bounded(idx[:, None] + near_points, 0, P - 1)
         rel = paths[rows[:, None], local] - xy[:, None]
@@ -167,19 +168,19 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         heading = np.stack([np.cos(yaw), np.sin(yaw)], 1)
         vel = heading * v[:, None]
         obs_xy = np.concatenate([xy, w_xy])
-        obs_vel = np.concatenate([vel, w_vel * walking[:, None]])
+        obs_vel = np.concatenate([vel, w_vel_all[step]])
         win = np.minimum(idx[:, None] + window, P - 1)                 # (V, K)
         win_pts = paths[rows[:, None], win]                            # (V, K, 2)
         gap, lead_v = _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
                                      corridor_half_w, length / 2, exclude=rows)
-        # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane
-        watch = ((obs_xy[1:] - xy[0]) @ heading[0]) > 0
-        pred_xy = (obs_xy[None, 1:] + taus[:, None, None] * obs_vel[None, 1:])[:, watch].reshape(-1, 2)
-        n_watch = int(watch.sum())
+        # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane;
+        # only the nearest gap counts, so the order of the (agent, tau) points does not matter
+        watch = np.flatnonzero(((obs_xy[1:] - xy[0]) @ heading[0]) > 0) + 1
+        pred_xy = (obs_xy[watch, None] + taus[:, None] * obs_vel[watch, None]).reshape(-1, 2)
         g_pred, _ = _corridor_gaps(win_pts[:1], win[:1], s[:1], pred_xy, np.zeros_like(pred_xy),
-                                    np.tile(obs_half_w[1:][watch], len(taus)), np.tile(obs_half_l[1:][watch], len(taus)),
+                                    obs_half_w[watch].repeat(len(taus)), obs_half_l[watch].repeat(len(taus)),
                                     expert_half_w, length[:1] / 2, exclude=None,
-                                    reach=(max(v[0], 4.0) * (np.repeat(taus, n_watch) + 1.0) + 6.0))
+                                    reach=(max(v[0], 4.0) * (taus + 1.0) + 6.0)[None].repeat(len(watch), 0).ravel())
         if g_pred[0] < gap[0]:
             gap[0], lead_v[0] = g_pred[0], 0.0
         # lights: red, or yellow and still able to stop comfortably, act as a stopped obstacle
@@ -203,7 +204,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         xy = xy + heading * (v * DT)[:, None]
         yaw = yaw + v / wheelbase * np.tan(steer) * DT
         v = np.maximum(v + acc * DT, 0.0)
-    return rec_v, rec_w, rec_l
+    return rec_v, rec_w, states[::RECORD_EVERY]
 
 
 def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length,
