@@ -85,6 +85,12 @@ def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
     return keep
 
 
+def _per_item(weight, n: int) -> np.ndarray:
+    """A weight given once (scalar) or per item, as an array (n,)."""
+    w = np.asarray(weight, float)
+    return np.full(n, w) if w.ndim == 0 else w
+
+
 class Raster:
     """Accumulates anti-aliased samples per channel, then quantises to uint8."""
 
@@ -95,7 +101,7 @@ class Raster:
 
     def points(self, channel: int, pts: np.ndarray, weight):
         pts = np.asarray(pts, float).reshape(-1, 2)
-        self.chunks.append((channel, pts, np.broadcast_to(np.asarray(weight, float), len(pts))))
+        self.chunks.append((channel, pts, _per_item(weight, len(pts))))
 
     def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight_a, weight_b=None):
         """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres, the intensity
@@ -108,8 +114,8 @@ class Raster:
         n_seg = n[seg]
         frac = (np.arange(len(seg)) - (np.cumsum(n) - n)[seg]) / n_seg
         pts = a[seg] + d[seg] * frac[:, None]
-        wa = np.broadcast_to(np.asarray(weight_a, float), len(a))[seg]
-        wb = wa if weight_b is None else np.broadcast_to(np.asarray(weight_b, float), len(a))[seg]
+        wa = _per_item(weight_a, len(a))[seg]
+        wb = wa if weight_b is None else _per_item(weight_b, len(a))[seg]
         self.chunks.append((channel, pts, wa + (wb - wa) * frac))
 
     def render(self, n_channels: int) -> np.ndarray:
@@ -121,12 +127,16 @@ class Raster:
             u = (pts[:, 0] - self.x0) / self.res - 0.5
             v = (pts[:, 1] - self.y0) / self.res - 0.5
             i0, j0 = np.floor(u).astype(int), np.floor(v).astype(int)
+            # samples that touch the raster, into one of a pixel wider on every side (cropped below)
+            ok = (i0 >= -1) & (i0 < self.h) & (j0 >= -1) & (j0 < self.w)
+            ch, wts, i0, j0, u, v = ch[ok], wts[ok], i0[ok], j0[ok], u[ok], v[ok]
             fu, fv = u - i0, v - j0
-            for di, dj, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
-                i, j = i0 + di, j0 + dj
-                ok = (i >= 0) & (i < self.h) & (j >= 0) & (j < self.w)
-                flat = (ch[ok] * self.h + i[ok]) * self.w + j[ok]
-                out += np.bincount(flat, weights=(wts * wt)[ok], minlength=out.size)
+            hp, wp = self.h + 2, self.w + 2
+            flat = (ch * hp + i0 + 1) * wp + j0 + 1
+            padded = np.zeros(n_channels * hp * wp)
+            for shift, wt in ((0, (1 - fu) * (1 - fv)), (wp, fu * (1 - fv)), (1, (1 - fu) * fv), (wp + 1, fu * fv)):
+                padded += np.bincount(flat + shift, weights=wts * wt, minlength=padded.size)
+            out = padded.reshape(n_channels, hp, wp)[:, 1:-1, 1:-1].ravel()
         # about 3 samples fall on a pixel a line crosses: a line of full evidence reaches about half
         # the scale, so where lines meet (a corner) their evidence adds up instead of clipping (out >= 0)
         return np.minimum(out * (255 / 3.0), 255).astype(np.uint8).reshape(n_channels, self.h, self.w)
