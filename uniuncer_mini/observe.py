@@ -231,24 +231,24 @@ def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, ph
     vulnerable = (classes == 2) | (classes == 3)
     groups = [(base, group, corner_w[group].reshape(-1), corner_w[group][:, NEXT_CORNER].reshape(-1), centre_w[group])
               for group, base in ((~vulnerable, 4), (vulnerable, 8)) if group.any()]
-    for t in range(N_HIST):  # past frames: the same noise model around the past true vertices
-        if t == CURRENT:
-            v = sample["agent_noisy"][:n]
-        else:
-            v = box_to_vertices(np.concatenate([past_poses[:, t, :2], sizes, past_poses[:, t, 2:3]], 1))
-            v = v + rng.laplace(0.0, scale)
+    # past frames: the same noise model around the past true vertices (one draw for all of them)
+    past = np.concatenate([past_poses[:, :CURRENT, :2], np.repeat(sizes[:, None], CURRENT, 1), past_poses[:, :CURRENT, 2:3]], -1)
+    past_noisy = box_to_vertices(past).transpose(1, 0, 2, 3) + rng.laplace(0.0, np.broadcast_to(scale, (CURRENT,) + scale.shape))
+    smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
+    if len(phantoms):
+        pc = box_corners(phantoms[:, 0], phantoms[:, 1], phantoms[:, 2], phantoms[:, 3], phantoms[:, 4])
+    for t in range(N_HIST):
+        v = sample["agent_noisy"][:n] if t == CURRENT else past_noisy[t]
         for base, group, w_from, w_to, w_centre in groups:
             c = v[group, :4]
             r.segments(base + t, c.reshape(-1, 2), c[:, NEXT_CORNER].reshape(-1, 2), w_from, w_to)
             r.points(base + t, v[group, 4], w_centre)
         if stage2:
-            smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
             vel = sample["agent_velocity"][smeared]
             for lag in (0.3, 0.6, 0.9):  # motion blur: ghost copies along the velocity
                 c = v[smeared, :4] - lag * vel[:, None]
                 r.segments(4 + t, c.reshape(-1, 2), c[:, NEXT_CORNER].reshape(-1, 2), 0.6)
             if len(phantoms):
-                pc = box_corners(phantoms[:, 0], phantoms[:, 1], phantoms[:, 2], phantoms[:, 3], phantoms[:, 4])
                 r.segments(4 + t, pc.reshape(-1, 2), pc[:, NEXT_CORNER].reshape(-1, 2), 1.0)
                 r.points(4 + t, phantoms[:, :2], 1.0)
     return r.render(len(CHANNELS))
