@@ -135,7 +135,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     obs_half_w = np.concatenate([width, w_width]) / 2
     obs_half_l = np.concatenate([length / 2, w_width / 2])
     corridor_half_w = width / 2 + 0.35
-    expert_half_w = width[:1] / 2 + expert_margin
+    expert_half_w = width[0] / 2 + expert_margin
     window = np.arange(LOOK_AHEAD_POINTS) * CORRIDOR_STRIDE
     near_points, bend_points = np.arange(-2, 6), np.arange(0, 25, 2)
     taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
@@ -147,6 +147,8 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     w_xy_all = w_start + w_vel * np.maximum(times[:, None] - w_from, 0)[..., None]
     w_vel_all = w_vel * walking[..., None]
     states = np.array([light_states(lights, light_change, t) for t in times], np.int8).reshape(len(times), len(lights))
+    light = np.where(has_light, states[:, light_slot], 0) if len(lights) else np.zeros((len(times), V), int)
+    red, yellow = light == 2, light == 1                                         # (steps, V) of each vehicle's light
     rec_w = np.zeros((N_RECORDS, W, 4))
     rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
     rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
@@ -158,7 +160,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
             rec_v[k, :, 0], rec_v[k, :, 1], rec_v[k, :, 2], rec_v[k, :, 3] = xy[:, 0], xy[:, 1], yaw, v
         if step == n_steps:
             break
-        state, w_xy = states[step], w_xy_all[step]
+        w_xy = w_xy_all[step]
         # progress along the own path: nearest point in a small window around the last one
         local = _bounded(idx[:, None] + near_points, 0, P - 1)
         rel = paths[rows[:, None], local] - xy[:, None]
@@ -177,16 +179,14 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         # only the nearest gap counts, so the order of the (agent, tau) points does not matter
         watch = np.flatnonzero(((obs_xy[1:] - xy[0]) @ heading[0]) > 0) + 1
         pred_xy = (obs_xy[watch, None] + taus[:, None] * obs_vel[watch, None]).reshape(-1, 2)
-        g_pred, _ = _corridor_gaps(win_pts[:1], win[:1], s[:1], pred_xy, np.zeros_like(pred_xy),
-                                    obs_half_w[watch].repeat(len(taus)), obs_half_l[watch].repeat(len(taus)),
-                                    expert_half_w, length[:1] / 2, exclude=None,
-                                    reach=(max(v[0], 4.0) * (taus + 1.0) + 6.0)[None].repeat(len(watch), 0).ravel())
-        if g_pred[0] < gap[0]:
-            gap[0], lead_v[0] = g_pred[0], 0.0
+        g_pred = _nearest_gap(win_pts[0], win[0], s[0], pred_xy, obs_half_w[watch].repeat(len(taus)),
+                              obs_half_l[watch].repeat(len(taus)), expert_half_w, length[0] / 2,
+                              reach=(max(v[0], 4.0) * (taus + 1.0) + 6.0)[None].repeat(len(watch), 0).ravel())
+        if g_pred < gap[0]:
+            gap[0], lead_v[0] = g_pred, 0.0
         # lights: red, or yellow and still able to stop comfortably, act as a stopped obstacle
         ahead = stop_s - s - length / 2
-        light = np.where(has_light, state[light_slot], 0) if len(state) else np.zeros(V, int)
-        stop = (ahead > -0.5) & ((light == 2) | ((light == 1) & (ahead > v ** 2 / (2 * 3.0))))
+        stop = (ahead > -0.5) & (red[step] | (yellow[step] & (ahead > v ** 2 / (2 * 3.0))))
         stop_gap = np.where(stop, np.maximum(ahead, 0.05), np.inf)
         lead_v = np.where(stop_gap < gap, 0.0, lead_v)
         gap = np.minimum(gap, stop_gap)
@@ -233,6 +233,18 @@ def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, hal
     tangent /= np.maximum(np.sqrt(tangent[:, 0] * tangent[:, 0] + tangent[:, 1] * tangent[:, 1]), 1e-9)[:, None]
     lead_v = np.maximum((obs_vel[j] * tangent).sum(1), 0.0)
     return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
+
+
+def _nearest_gap(win_pts, win, s, pts, pts_half_w, pts_half_l, half_width, half_length, reach) -> float:
+    """_corridor_gaps for one vehicle and static points within `reach` (N,) along its path: the gap only."""
+    if not len(pts):
+        return np.inf
+    dx = win_pts[None, :, 0] - pts[:, 0, None]
+    dy = win_pts[None, :, 1] - pts[:, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (N, K)
+    along = win[d2.argmin(axis=1)] * PATH_STEP - s
+    inside = (np.sqrt(d2.min(axis=1)) < half_width + pts_half_w) & (along > 0) & (along < reach)
+    return max(float(np.where(inside, along - half_length - pts_half_l, np.inf).min()), 0.05)
 
 
 def idm(v, v_goal, gap, closing, a_max=1.5, b_comf=2.5, headway=1.2, s0=2.5):
