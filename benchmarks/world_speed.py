@@ -1,20 +1,23 @@
 """Benchmark of the world generator: scenes per second, memory and disk size of a dataset.
 
-    python benchmarks/world_speed.py [--scenes 10000] [--workers 2]
+    python benchmarks/world_speed.py [--scenes 10000] [--workers 2] [--out results/benchmarks/world_speed.json]
 
-Prints one JSON object; the README quotes its figures. Goals (issue 2): 10 000 scenes in at most
-60 s on 2 cores, a 10 000-scene dataset in at most 1 GB.
+Prints one JSON object and writes it to --out; the README quotes its figures. Goals: 10 000 scenes
+in at most 30 s on 2 cores, a 10 000-scene dataset in at most 1 GB. `benchmarks/world_hashes.py`
+checks that a faster generator still makes the same world.
 """
 import argparse
 import json
 import os
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from uniuncer_mini.baselines import world_statistics
 from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.files import write_json
 from uniuncer_mini.observe import observe
 from uniuncer_mini.scenario import build_scene
 from uniuncer_mini.world import generate, save
@@ -39,6 +42,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=10_000)
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--out", type=Path, default=Path("results/benchmarks/world_speed.json"))
     args = parser.parse_args()
     cfg = WorldConfig()
     t0 = time.perf_counter()
@@ -52,15 +56,18 @@ def main():
             t1 = time.perf_counter()
             save(data, path, {"world": cfg.to_dict()}, compress=compress)
             sizes["compressed" if compress else "uncompressed"] = (os.path.getsize(path), time.perf_counter() - t1)
-    print(json.dumps({
+    report = {
         "scenes": args.scenes, "workers": args.workers, "cores": os.cpu_count(),
-        "generate_s": round(gen_s, 1), "scenes_per_s": round(args.scenes / gen_s, 1),
+        "seconds": round(gen_s, 1), "scenes_per_s": round(args.scenes / gen_s, 1),
         "memory_mb": round(memory / 1e6, 1),
         "disk_compressed_mb": round(sizes["compressed"][0] / 1e6, 1), "save_compressed_s": round(sizes["compressed"][1], 1),
         "disk_uncompressed_mb": round(sizes["uncompressed"][0] / 1e6, 1),
         "one_core_median": stage_times(cfg),
         "world_statistics": world_statistics(data),
-    }, indent=1))
+    }
+    print(json.dumps(report, indent=1))
+    write_json(args.out, report)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from matplotlib.path import Path
 EGO_LENGTH = 4.084
 EGO_WIDTH = 1.85
 EGO_CENTRE_SHIFT = 0.5  # the box centre lies this far ahead of the planned waypoint
+NEXT_CORNER = [1, 2, 3, 0]  # the outline of a box runs from corner k to corner k + 1
 
 
 def box_corners(x, y, w, l, yaw) -> np.ndarray:
@@ -41,7 +42,7 @@ def polygons_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = np.broadcast_arrays(a, b)
     overlap = np.ones(a.shape[:-2], dtype=bool)
     for poly in (a, b):
-        edges = np.roll(poly, -1, axis=-2) - poly
+        edges = poly[..., NEXT_CORNER, :] - poly
         normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)  # (..., 4, 2)
         pa = np.einsum("...kd,...jd->...kj", normals, a)  # (..., 4 axes, 4 points)
         pb = np.einsum("...kd,...jd->...kj", normals, b)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import WorldConfig
-from .geometry import box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame, wrap_angle
+from .geometry import NEXT_CORNER, box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame, wrap_angle
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
 from .sensor import CHANNELS, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
@@ -16,7 +16,6 @@ N_HIST, N_FUT = 4, 6
 MAX_PHANTOMS = 8
 MAX_DRIVABLE, DRIVABLE_POINTS = 8, 128
 MAX_STOP_LINES = 8
-NEXT_CORNER = [1, 2, 3, 0]  # corner k's outline runs to corner k + 1
 COMMANDS = ("left", "straight", "right")  # one-hot slots 0..2 of ego status; slot 3 = unknown
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import WorldConfig
-from .geometry import segments_cross
+from .geometry import NEXT_CORNER, segments_cross
 
 CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
@@ -54,7 +54,7 @@ def occlusion(points: np.ndarray, boxes: np.ndarray, owner: np.ndarray | None = 
     if not len(boxes) or not len(points):
         return np.zeros(len(points), dtype=bool)
     e0 = boxes.reshape(-1, 2)[None]
-    e1 = np.roll(boxes, -1, axis=1).reshape(-1, 2)[None]
+    e1 = boxes[:, NEXT_CORNER].reshape(-1, 2)[None]
     hits = segments_cross(np.zeros((1, 1, 2)), points[:, None], e0, e1)   # (N, B*4)
     if owner is not None:
         hits &= np.repeat(np.arange(len(boxes)), 4)[None] != owner[:, None]
@@ -63,7 +63,7 @@ def occlusion(points: np.ndarray, boxes: np.ndarray, owner: np.ndarray | None = 
 
 def visible_sides(corners: np.ndarray) -> np.ndarray:
     """(A, 4) True for the box edges (corner k to k+1) that face the ego at the origin."""
-    nxt = np.roll(corners, -1, axis=1)
+    nxt = corners[:, NEXT_CORNER]
     edge = nxt - corners
     centre = corners.mean(axis=1, keepdims=True)
     mid = 0.5 * (corners + nxt)
