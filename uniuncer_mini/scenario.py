@@ -12,7 +12,7 @@ import numpy as np
 from .config import LAYOUTS, WorldConfig
 from .geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
 from .roads import BUILDERS, LANE_WIDTH, RoadMap
-from .traffic import (CLASS_SIZE, PATH_STEP, T_START, Vehicle, Walker, build_path, lane_change_path,
+from .traffic import (CLASS_SIZE, PATH_STEP, T_START, Traffic, Vehicle, Walker, build_path, lane_change_path,
                       simulate)
 
 CURRENT = 3               # index of the current frame among the 10 records
@@ -69,18 +69,43 @@ def _stop_on_path(road: RoadMap, route: list[int], veh: Vehicle):
         offset += lane.arc_length[-1]
 
 
+@dataclass
+class _Draft:
+    """A scene before its traffic ran: everything drawn from its random stream."""
+    road: RoadMap
+    layout: int
+    event: str
+    traffic: Traffic
+    n_walkers: int            # walkers (pedestrians) before the static obstacles among traffic.walkers
+
+
 def build_scene(cfg: WorldConfig, rng: np.random.Generator, split: str = "stage1") -> RawScene:
+    return build_scenes(cfg, [rng], split)[0]
+
+
+def build_scenes(cfg: WorldConfig, rngs: list, split: str = "stage1") -> list[RawScene]:
+    """One scene per random stream. A scene draws its layout, then, attempt after attempt, its road
+    and traffic until the expert is valid; the traffic of all scenes runs in one batch per attempt
+    (the streams are the scenes' own, so batching changes nothing a scene draws)."""
     mix = np.asarray(cfg.layout_mix, float)
-    layout = int(rng.choice(len(LAYOUTS), p=mix / mix.sum()))
+    layouts = [int(rng.choice(len(LAYOUTS), p=mix / mix.sum())) for rng in rngs]
+    scenes: list = [None] * len(rngs)
+    pending = list(range(len(rngs)))
     for attempt in range(1, MAX_ATTEMPTS + 1):
-        scene = _try_scene(cfg, rng, layout, split == "stage2")
-        if scene is not None:
-            scene.attempts = attempt
-            return scene
-    raise RuntimeError(f"no valid expert found for a {LAYOUTS[layout]} scene in {MAX_ATTEMPTS} attempts")
+        drafts = [_draft(cfg, rngs[i], layouts[i], split == "stage2") for i in pending]
+        records = simulate([d.traffic for d in drafts])
+        failed = []
+        for i, draft, rec in zip(pending, drafts, records):
+            scenes[i] = _finish(draft, *rec, attempt)
+            if scenes[i] is None:
+                failed.append(i)
+        pending = failed
+        if not pending:
+            return scenes
+    raise RuntimeError(f"no valid expert found for a {LAYOUTS[layouts[pending[0]]]} scene in {MAX_ATTEMPTS} attempts")
 
 
-def _try_scene(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> RawScene | None:
+def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
     road = BUILDERS[LAYOUTS[layout]](rng)
     lane, s_lo, s_hi = road.ego_starts[rng.integers(len(road.ego_starts))]
     route = _route(road, lane, rng)
@@ -197,15 +222,21 @@ def _try_scene(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> RawScen
             w, l = _size("obstacle", rng)
             walkers.append(Walker(start=walk[int(rng.choice(near))], velocity=np.zeros(2), walk_from=np.inf, width=w, length=l))
 
-    rec_v, rec_w, rec_l = simulate(vehicles, walkers, lights, light_change)
+    return _Draft(road, layout, event, Traffic(vehicles, walkers, lights, light_change), n_walk)
+
+
+def _finish(draft: _Draft, rec_v, rec_w, rec_l, attempt: int) -> RawScene | None:
+    """The scene from its draft and the records of its traffic; None when the expert is not valid."""
+    vehicles, walkers = draft.traffic.vehicles, draft.traffic.walkers
     agents = np.concatenate([rec_v[:, 1:], rec_w], axis=1).transpose(1, 0, 2)
     sizes = np.array([(v.width, v.length) for v in vehicles[1:]] + [(w.width, w.length) for w in walkers]).reshape(-1, 2)
-    classes = np.array([AGENT_CLASSES.index(v.cls) for v in vehicles[1:]] + [3] * n_walk + [4] * (len(walkers) - n_walk), dtype=np.int8)
+    classes = np.array([AGENT_CLASSES.index(v.cls) for v in vehicles[1:]] + [3] * draft.n_walkers
+                       + [4] * (len(walkers) - draft.n_walkers), dtype=np.int8)
     ego_rec = rec_v[:, 0]
-    if not _expert_is_valid(road, ego_rec, agents, sizes):
+    if not _expert_is_valid(draft.road, ego_rec, agents, sizes):
         return None
-    return RawScene(road=road, layout=layout, event=EVENTS.index(event), ego=ego_rec, agents=agents,
-                    sizes=sizes, classes=classes, lights=rec_l, attempts=0)
+    return RawScene(road=draft.road, layout=draft.layout, event=EVENTS.index(draft.event), ego=ego_rec, agents=agents,
+                    sizes=sizes, classes=classes, lights=rec_l, attempts=attempt)
 
 
 def _expert_is_valid(road: RoadMap, ego: np.ndarray, agents: np.ndarray, sizes: np.ndarray) -> bool:

@@ -91,25 +91,62 @@ def _bounded(x, lo, hi):
     return np.minimum(np.maximum(x, lo), hi)
 
 
-def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray, light_change: float,
-             expert_margin: float = 0.8):
-    """Run the world. `lights` (G,) is each group's state at the start (0 green, 1 yellow, 2 red);
-    group 0 turns yellow at `light_change` (s) and red YELLOW_TIME later, group 1 the reverse (it
-    turns green when group 0 is red). Returns records (N_RECORDS, V, 4) = (x, y, yaw, v) of vehicles,
-    (N_RECORDS, W, 4) of walkers, and the light states (N_RECORDS, G)."""
-    V = len(vehicles)
+@dataclass
+class Traffic:
+    """What one scene's run starts from."""
+    vehicles: list            # Vehicle, the ego first
+    walkers: list             # Walker
+    lights: np.ndarray        # (G,) each light group's state at the start: 0 green, 1 yellow, 2 red
+    light_change: float       # s: group 0 turns yellow then, red YELLOW_TIME later (inf: never)
+
+
+class _Layout:
+    """Where each scene's vehicles, walkers and obstacles sit in the arrays of a batch of scenes,
+    and the (vehicle, obstacle) pairs of the corridor test: every vehicle against every obstacle of
+    its own scene (its vehicles, then its walkers, in order), vehicle-major."""
+
+    def __init__(self, traffics: list[Traffic]):
+        n_veh = np.array([len(tr.vehicles) for tr in traffics])
+        n_walk = np.array([len(tr.walkers) for tr in traffics])
+        self.veh_start = np.cumsum(n_veh) - n_veh                 # each scene's ego
+        walk_start = np.cumsum(n_walk) - n_walk
+        n_obs = n_veh + n_walk
+        self.obs_start = np.cumsum(n_obs) - n_obs
+        n = int(n_veh.sum())
+        # obstacle i is row source[i] of concat([vehicle rows, walker rows])
+        self.source = np.concatenate([np.concatenate([v0 + np.arange(nv), n + w0 + np.arange(nw)])
+                                      for v0, nv, w0, nw in zip(self.veh_start, n_veh, walk_start, n_walk)]).astype(int)
+        self.pair_vehicle = np.concatenate([np.repeat(v0 + np.arange(nv), no)
+                                            for v0, nv, no in zip(self.veh_start, n_veh, n_obs)]).astype(int)
+        self.pair_obstacle = np.concatenate([np.tile(o0 + np.arange(no), nv)
+                                             for o0, nv, no in zip(self.obs_start, n_veh, n_obs)]).astype(int)
+        own = np.repeat(self.obs_start, n_veh) + (np.arange(n) - np.repeat(self.veh_start, n_veh))
+        self.pair_self = self.pair_obstacle == own[self.pair_vehicle]
+        self.pair_start = np.repeat(n_obs, n_veh).cumsum() - np.repeat(n_obs, n_veh)  # each vehicle's first pair
+        self.scene_of_vehicle = np.repeat(np.arange(len(traffics)), n_veh)
+        self.n_veh, self.n_walk, self.n_obs = n_veh, n_walk, n_obs
+
+
+def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]:
+    """Run the world of each scene, all scenes in one batch (they never interact). For each scene:
+    records (N_RECORDS, V, 4) = (x, y, yaw, v) of its vehicles, (N_RECORDS, W, 4) of its walkers,
+    and its light states (N_RECORDS, G)."""
+    lay = _Layout(traffics)
+    vehicles = [v for tr in traffics for v in tr.vehicles]
+    walkers = [w for tr in traffics for w in tr.walkers]
+    N, W = len(vehicles), len(walkers)
+    rows = np.arange(N)
     # only the stretch of each path a vehicle can reach in the simulated time (plus look-ahead) matters
     first = np.array([max(0, int(v.s / PATH_STEP) - 5) for v in vehicles])
     cut = [v.path[f:f + PATH_KEEP] for v, f in zip(vehicles, first)]
     lengths = np.array([len(c) for c in cut])
-    P = int(lengths.max())
-    paths = np.stack([np.concatenate([c, np.repeat(c[-1:], P - len(c), 0)]) for c in cut])
-    curv = np.zeros((V, P))
+    P = np.maximum.reduceat(lengths, lay.veh_start)[lay.scene_of_vehicle]  # each scene's longest stretch
+    paths = np.stack([np.concatenate([c, np.repeat(c[-1:], lengths.max() - len(c), 0)]) for c in cut])
+    curv = np.zeros(paths.shape[:2])
     for n in np.unique(lengths):  # paths of one length at a time: each path's own ends count
         same = np.flatnonzero(lengths == n)
         curv[same, :n] = _curvature(paths[same, :n])
     s = np.array([v.s for v in vehicles]) - first * PATH_STEP
-    rows = np.arange(V)
     idx = _bounded((s / PATH_STEP).astype(int), 0, P - 2)
     xy = paths[rows, idx].copy()
     tangent = paths[rows, idx + 1] - paths[rows, idx]
@@ -123,19 +160,17 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     length = np.array([x.length for x in vehicles])
     wheelbase = 0.6 * length
     stop_s = np.array([x.stop_s for x in vehicles]) - first * PATH_STEP
-    group = np.array([x.light_group for x in vehicles])
-    has_light, light_slot = group >= 0, np.maximum(group, 0)
     brake_at = np.array([x.brake_at for x in vehicles])
     brake_decel = np.array([x.brake_decel for x in vehicles])
-    W = len(walkers)
     w_start = np.array([w.start for w in walkers]).reshape(W, 2)
     w_vel = np.array([w.velocity for w in walkers]).reshape(W, 2)
     w_from = np.array([w.walk_from for w in walkers])
     w_width = np.array([w.width for w in walkers])
-    obs_half_w = np.concatenate([width, w_width]) / 2
-    obs_half_l = np.concatenate([length / 2, w_width / 2])
+    obs_half_w = (np.concatenate([width, w_width]) / 2)[lay.source]
+    obs_half_l = np.concatenate([length / 2, w_width / 2])[lay.source]
     corridor_half_w = width / 2 + 0.35
-    expert_half_w = width[0] / 2 + expert_margin
+    ego = lay.veh_start
+    expert_half_w = width[ego] / 2 + expert_margin
     window = np.arange(LOOK_AHEAD_POINTS) * CORRIDOR_STRIDE
     near_points, bend_points = np.arange(-2, 6), np.arange(0, 25, 2)
     taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
@@ -146,44 +181,35 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
     walking = times[:, None] >= w_from                                           # (steps, W)
     w_xy_all = w_start + w_vel * np.maximum(times[:, None] - w_from, 0)[..., None]
     w_vel_all = w_vel * walking[..., None]
-    states = np.array([light_states(lights, light_change, t) for t in times], np.int8).reshape(len(times), len(lights))
-    light = np.where(has_light, states[:, light_slot], 0) if len(lights) else np.zeros((len(times), V), int)
-    red, yellow = light == 2, light == 1                                         # (steps, V) of each vehicle's light
-    rec_w = np.zeros((N_RECORDS, W, 4))
-    rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
-    rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
-    rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1]), 0)
-    rec_v = np.zeros((N_RECORDS, V, 4))
+    states = [np.array([light_states(tr.lights, tr.light_change, t) for t in times], np.int8).reshape(len(times), -1)
+              for tr in traffics]
+    light = np.concatenate([_vehicle_lights(tr, st) for tr, st in zip(traffics, states)], 1)  # (steps, N)
+    red, yellow = light == 2, light == 1
+    rec_v = np.zeros((N_RECORDS, N, 4))
     for step, t in enumerate(times.tolist()):
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY
             rec_v[k, :, 0], rec_v[k, :, 1], rec_v[k, :, 2], rec_v[k, :, 3] = xy[:, 0], xy[:, 1], yaw, v
         if step == n_steps:
             break
-        w_xy = w_xy_all[step]
         # progress along the own path: nearest point in a small window around the last one
-        local = _bounded(idx[:, None] + near_points, 0, P - 1)
+        local = _bounded(idx[:, None] + near_points, 0, (P - 1)[:, None])
         rel = paths[rows[:, None], local] - xy[:, None]
         idx = np.minimum(local[rows, (rel * rel).sum(-1).argmin(1)], P - 2)
         s = idx * PATH_STEP
         # obstacles: every vehicle and walker now; for the expert also where agents are heading
         heading = np.stack([np.cos(yaw), np.sin(yaw)], 1)
         vel = heading * v[:, None]
-        obs_xy = np.concatenate([xy, w_xy])
-        obs_vel = np.concatenate([vel, w_vel_all[step]])
-        win = np.minimum(idx[:, None] + window, P - 1)                 # (V, K)
-        win_pts = paths[rows[:, None], win]                            # (V, K, 2)
-        gap, lead_v = _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
-                                     corridor_half_w, length / 2, exclude=rows)
-        # the expert anticipates: where agents will be within 3 s, unless they are behind it in its lane;
-        # only the nearest gap counts, so the order of the (agent, tau) points does not matter
-        watch = np.flatnonzero(((obs_xy[1:] - xy[0]) @ heading[0]) > 0) + 1
-        pred_xy = (obs_xy[watch, None] + taus[:, None] * obs_vel[watch, None]).reshape(-1, 2)
-        g_pred = _nearest_gap(win_pts[0], win[0], s[0], pred_xy, obs_half_w[watch].repeat(len(taus)),
-                              obs_half_l[watch].repeat(len(taus)), expert_half_w, length[0] / 2,
-                              reach=(max(v[0], 4.0) * (taus + 1.0) + 6.0)[None].repeat(len(watch), 0).ravel())
-        if g_pred < gap[0]:
-            gap[0], lead_v[0] = g_pred, 0.0
+        obs_xy = np.concatenate([xy, w_xy_all[step]])[lay.source]
+        obs_vel = np.concatenate([vel, w_vel_all[step]])[lay.source]
+        win = np.minimum(idx[:, None] + window, (P - 1)[:, None])     # (N, K)
+        win_pts = paths[rows[:, None], win]                            # (N, K, 2)
+        gap, lead_v = _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
+                                     corridor_half_w, length / 2)
+        g_pred = _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
+                                   expert_half_w, length[ego] / 2, taus)
+        closer = g_pred < gap[ego]
+        gap[ego[closer]], lead_v[ego[closer]] = g_pred[closer], 0.0
         # lights: red, or yellow and still able to stop comfortably, act as a stopped obstacle
         ahead = stop_s - s - length / 2
         stop = (ahead > -0.5) & (red[step] | (yellow[step] & (ahead > v ** 2 / (2 * 3.0))))
@@ -191,7 +217,7 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         lead_v = np.where(stop_gap < gap, 0.0, lead_v)
         gap = np.minimum(gap, stop_gap)
         # desired speed, slower where the path bends ahead (lateral acceleration <= 2 m/s^2)
-        kappa = curv[rows[:, None], np.minimum(idx[:, None] + bend_points, P - 1)].max(1)
+        kappa = curv[rows[:, None], np.minimum(idx[:, None] + bend_points, (P - 1)[:, None])].max(1)
         v_goal = np.minimum(v_des, np.sqrt(2.0 / np.maximum(kappa, 1e-4)))
         acc = idm(v, v_goal, gap, v - lead_v)
         acc = np.where(t >= brake_at, -brake_decel, acc)
@@ -204,47 +230,71 @@ def simulate(vehicles: list[Vehicle], walkers: list[Walker], lights: np.ndarray,
         xy = xy + heading * (v * DT)[:, None]
         yaw = yaw + v / wheelbase * np.tan(steer) * DT
         v = np.maximum(v + acc * DT, 0.0)
-    return rec_v, rec_w, states[::RECORD_EVERY]
+
+    rec_w = np.zeros((N_RECORDS, W, 4))
+    rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
+    rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
+    rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1]), 0)
+    walk_start = np.cumsum(lay.n_walk) - lay.n_walk
+    return [(rec_v[:, v0:v0 + nv], rec_w[:, w0:w0 + nw], st[::RECORD_EVERY])
+            for v0, nv, w0, nw, st in zip(lay.veh_start, lay.n_veh, walk_start, lay.n_walk, states)]
 
 
-def _corridor_gaps(win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length,
-                   exclude, reach=None):
-    """Gap (m) along each vehicle's path to the nearest obstacle inside its corridor, and that
-    obstacle's speed along the path. win_pts (V, K, 2) are path points ahead of each vehicle."""
-    if not len(obs_xy):
-        return np.full(len(s), np.inf), np.zeros(len(s))
-    dx = win_pts[:, None, :, 0] - obs_xy[:, 0, None]
-    dy = win_pts[:, None, :, 1] - obs_xy[:, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (V, O, K): K contiguous
-    k = d2.argmin(axis=2)                                                      # (V, O)
+def _vehicle_lights(traffic: Traffic, states: np.ndarray) -> np.ndarray:
+    """(steps, V) the state of each vehicle's light at every step (0 where it has none)."""
+    group = np.array([x.light_group for x in traffic.vehicles])
+    if not len(traffic.lights):
+        return np.zeros((len(states), len(group)), int)
+    return np.where(group >= 0, states[:, np.maximum(group, 0)], 0)
+
+
+def _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length):
+    """Gap (m) along each vehicle's path to the nearest obstacle of its scene inside its corridor,
+    and that obstacle's speed along the path. win_pts (N, K, 2) are path points ahead of each vehicle."""
+    pv, po = lay.pair_vehicle, lay.pair_obstacle
+    dx = win_pts[pv, :, 0] - obs_xy[po, 0, None]
+    dy = win_pts[pv, :, 1] - obs_xy[po, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (pairs, K)
+    k = d2.argmin(axis=1)
+    along = win[pv, k] * PATH_STEP - s[pv]
+    inside = (np.sqrt(d2.min(axis=1)) < half_width[pv] + obs_half_w[po]) & (along > 0) & ~lay.pair_self
+    gaps = np.where(inside, along - half_length[pv] - obs_half_l[po], np.inf)
+    gap = np.minimum.reduceat(gaps, lay.pair_start)
+    # the first obstacle (in order) at that gap, as argmin over a scene's obstacles would pick
+    j = np.minimum.reduceat(np.where(gaps == gap[pv], np.arange(len(gaps)), len(gaps)), lay.pair_start)
     rows = np.arange(len(s))
-    lateral = np.sqrt(d2.min(axis=2))
-    along = win[rows[:, None], k] * PATH_STEP - s[:, None]
-    inside = (lateral < half_width[:, None] + obs_half_w) & (along > 0)
-    if exclude is not None:
-        inside[np.arange(len(exclude)), exclude] = False
-    if reach is not None:
-        inside &= along < reach
-    gaps = np.where(inside, along - half_length[:, None] - obs_half_l, np.inf)
-    j = gaps.argmin(axis=1)
-    gap = gaps[rows, j]
-    kj = np.minimum(k[rows, j], win_pts.shape[1] - 2)
+    kj = np.minimum(k[j], win_pts.shape[1] - 2)
     tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
     tangent /= np.maximum(np.sqrt(tangent[:, 0] * tangent[:, 0] + tangent[:, 1] * tangent[:, 1]), 1e-9)[:, None]
-    lead_v = np.maximum((obs_vel[j] * tangent).sum(1), 0.0)
+    lead_v = np.maximum((obs_vel[po[j]] * tangent).sum(1), 0.0)
     return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
 
 
-def _nearest_gap(win_pts, win, s, pts, pts_half_w, pts_half_l, half_width, half_length, reach) -> float:
-    """_corridor_gaps for one vehicle and static points within `reach` (N,) along its path: the gap only."""
-    if not len(pts):
-        return np.inf
-    dx = win_pts[None, :, 0] - pts[:, 0, None]
-    dy = win_pts[None, :, 1] - pts[:, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (N, K)
-    along = win[d2.argmin(axis=1)] * PATH_STEP - s
-    inside = (np.sqrt(d2.min(axis=1)) < half_width + pts_half_w) & (along > 0) & (along < reach)
-    return max(float(np.where(inside, along - half_length - pts_half_l, np.inf).min()), 0.05)
+def _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
+                      half_width, half_length, taus) -> np.ndarray:
+    """(scenes,) the expert's gap along its path to where the other agents of its scene will be
+    within 3 s (those not behind it), as static points within a reach growing with tau; only the
+    nearest gap counts, so the order of the (agent, tau) points does not matter."""
+    ego = lay.veh_start
+    watched = []
+    for e, o0, no in zip(ego, lay.obs_start, lay.n_obs):  # per scene: the product as the one-scene code took it
+        others = o0 + 1 + np.arange(no - 1)
+        watched.append(others[((obs_xy[others] - xy[e]) @ heading[e]) > 0])
+    scene = np.repeat(np.arange(len(ego)), [len(w) * len(taus) for w in watched])  # of each point
+    watched = np.concatenate(watched).astype(int)
+    pts = (obs_xy[watched, None] + taus[:, None] * obs_vel[watched, None]).reshape(-1, 2)
+    reach = (np.maximum(v[ego], 4.0)[:, None] * (taus + 1.0) + 6.0)[scene, np.tile(np.arange(len(taus)), len(watched))]
+    e = ego[scene]
+    dx = win_pts[e, :, 0] - pts[:, 0, None]
+    dy = win_pts[e, :, 1] - pts[:, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (points, K)
+    along = win[e, d2.argmin(axis=1)] * PATH_STEP - s[e]
+    inside = ((np.sqrt(d2.min(axis=1)) < half_width[scene] + obs_half_w[watched].repeat(len(taus)))
+              & (along > 0) & (along < reach))
+    gaps = np.where(inside, along - half_length[scene] - obs_half_l[watched].repeat(len(taus)), np.inf)
+    nearest = np.full(len(ego), np.inf)
+    np.minimum.at(nearest, scene, gaps)
+    return np.maximum(nearest, 0.05)
 
 
 def idm(v, v_goal, gap, closing, a_max=1.5, b_comf=2.5, headway=1.2, s0=2.5):

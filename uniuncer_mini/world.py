@@ -21,7 +21,7 @@ from tqdm import tqdm
 from .config import SPLITS, ConfigError, WorldConfig
 from .files import atomic_write
 from .observe import observe
-from .scenario import build_scene
+from .scenario import build_scenes
 
 # name: (shape per scene, unit / meaning). A = max_agents, M = max_map_elements, L = max_lanes.
 ARRAYS = {
@@ -62,15 +62,16 @@ ARRAYS = {
 }
 
 
-def generate_scene(cfg: WorldConfig, seed: int, split: str, index: int) -> dict:
-    rng = np.random.default_rng([seed, SPLITS.index(split), index])
-    raw = build_scene(cfg, rng, split)
-    return observe(raw, cfg, rng, split == "stage2")
+def generate_scenes(cfg: WorldConfig, seed: int, split: str, indices) -> list[dict]:
+    """The samples of scenes `indices`, each from its own random stream (seed, split, index)."""
+    rngs = [np.random.default_rng([seed, SPLITS.index(split), i]) for i in indices]
+    raws = build_scenes(cfg, rngs, split)  # their traffic simulated together
+    return [observe(raw, cfg, rng, split == "stage2") for raw, rng in zip(raws, rngs)]
 
 
 def _generate_chunk(args) -> dict:
     cfg, seed, split, indices = args
-    return stack([generate_scene(cfg, seed, split, i) for i in indices])
+    return stack(generate_scenes(cfg, seed, split, indices))
 
 
 def stack(samples: list[dict]) -> dict:
