@@ -60,9 +60,13 @@ class RoadMap:
 
 def left_normals(ref: np.ndarray) -> np.ndarray:
     """Unit normals (P, 2) to the left of a polyline's direction at each of its points."""
-    t = np.gradient(ref, axis=0)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    return np.stack([-t[:, 1], t[:, 0]], axis=1)
+    t = np.empty_like(ref)  # np.gradient(ref, axis=0), without its Python overhead
+    t[1:-1] = (ref[2:] - ref[:-2]) / 2.0
+    t[0], t[-1] = ref[1] - ref[0], ref[-1] - ref[-2]
+    t /= np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1])[:, None]
+    out = np.empty_like(t)
+    out[:, 0], out[:, 1] = -t[:, 1], t[:, 0]
+    return out
 
 
 def offset(ref: np.ndarray, d: float, normals: np.ndarray | None = None) -> np.ndarray:

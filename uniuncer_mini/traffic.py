@@ -70,7 +70,8 @@ def lane_change_path(path_a: np.ndarray, path_b: np.ndarray, s_start: float, len
     """Path that follows path_a, moves onto path_b over `length` metres from s_start, then follows b."""
     i0 = int(s_start / PATH_STEP)
     i1 = min(len(path_a) - 1, i0 + max(2, int(length / PATH_STEP)))
-    d = np.linalg.norm(path_a[i0:i1 + 1, None, :] - path_b[None, :, :], axis=-1)
+    diff = path_a[i0:i1 + 1, None, :] - path_b[None, :, :]
+    d = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
     nearest = path_b[d.argmin(axis=1)]
     u = np.linspace(0, 1, i1 - i0 + 1)[:, None]
     w = 0.5 - 0.5 * np.cos(np.pi * u)
