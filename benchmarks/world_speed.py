@@ -19,22 +19,24 @@ from uniuncer_mini.baselines import world_statistics
 from uniuncer_mini.config import WorldConfig
 from uniuncer_mini.files import write_json
 from uniuncer_mini.observe import observe
-from uniuncer_mini.scenario import build_scene
+from uniuncer_mini.scenario import build_scenes
 from uniuncer_mini.world import generate, save
 
 
-def stage_times(cfg: WorldConfig, n: int = 300) -> dict:
-    """Median milliseconds per scene, on one core, of simulating a scene and of observing it."""
+def stage_times(cfg: WorldConfig, chunks: int = 6, size: int = 50) -> dict:
+    """Milliseconds per scene, on one core, of building scenes (roads, traffic drafted and simulated
+    in batches of `size`, as a worker does) and of observing them; medians over chunks."""
     build, obs = [], []
-    for i in range(n):
-        rng = np.random.default_rng([99, 0, i])
+    for c in range(chunks):
+        rngs = [np.random.default_rng([99, 0, c * size + i]) for i in range(size)]
         t0 = time.perf_counter()
-        raw = build_scene(cfg, rng)
+        raws = build_scenes(cfg, rngs)
         t1 = time.perf_counter()
-        observe(raw, cfg, rng, False)
+        for raw, rng in zip(raws, rngs):
+            observe(raw, cfg, rng, False)
         t2 = time.perf_counter()
-        build.append(t1 - t0)
-        obs.append(t2 - t1)
+        build.append((t1 - t0) / size)
+        obs.append((t2 - t1) / size)
     return {"build_scene_ms": round(1e3 * float(np.median(build)), 2), "observe_ms": round(1e3 * float(np.median(obs)), 2)}
 
 
