@@ -169,6 +169,23 @@ def test_fusion_ignores_elements_outside_the_keep_mask_and_survives_an_empty_bra
     assert torch.isfinite(out).all()                       # the second scene has no key but the null one
 
 
+@pytest.mark.parametrize("reads", ["all", "decoded"])
+def test_a_planner_reading_the_decoded_elements_ignores_queries_and_history(scenes, reads):
+    model = _model(scenes, planner_reads=reads, d_uncer=True, uncer_gate=True, gate_target="ego")
+    batch = to_batch(scenes, slice(0, 3))
+    with torch.no_grad():
+        out = model._perceive(batch["raster"])
+        inputs = model.planner_inputs(batch, out)
+        noisy = dict(out, map_query=torch.randn_like(out["map_query"]), agent_query=torch.randn_like(out["agent_query"]))
+        a = model.planner(**inputs)["trajectories"]
+        b = model.planner(**model.planner_inputs(batch, noisy))["trajectories"]
+    if reads == "decoded":
+        assert inputs["temporal"] is None and "map_query" not in inputs["perception"] and model.temporal_encoder is None
+        torch.testing.assert_close(a, b)                # the decoder features do not reach the planner
+    else:
+        assert inputs["temporal"] is not None and not torch.allclose(a, b)
+
+
 def test_instrument_perception_without_noise_is_the_ground_truth():
     """At noise_mult 0 the sensor renders the truth: the sensor instrument sees exactly the
     ground-truth instrument's inputs, and the planner gives the same plans."""

@@ -88,6 +88,12 @@ def test_reference_planners(planner, tmp_path):
     assert m["l2_avg"] > 0 and (tmp_path / planner / "metrics.json").exists()
 
 
+def test_a_run_whose_planner_reads_the_decoded_elements_only(tmp_path):
+    cfg = RunConfig(preset="smoke", planner_reads="decoded", s_uncer=True, out=str(tmp_path / "decoded"))
+    m = run.run_experiment(cfg, progress=False)
+    assert m["l2_avg"] > 0 and json.loads((tmp_path / "decoded" / "config.json").read_text())["planner_reads"] == "decoded"
+
+
 @pytest.mark.parametrize("values, field", [
     ({"s_uncer": "true"}, "s_uncer"),
     ({"seed": 1.5}, "seed"),
@@ -99,6 +105,8 @@ def test_reference_planners(planner, tmp_path):
     ({"uncertainty_source": "oracle"}, "uncertainty_source"),
     ({"planner": "ego_mlp", "d_uncer": True}, "planner"),
     ({"world": {"noise_base": -1}}, "world"),
+    ({"planner_reads": "decoded", "perception": "sensor"}, "planner_reads"),
+    ({"planner_reads": "decoded", "uncer_gate": True}, "gate_target"),
     ({"colour": "red"}, "colour"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):

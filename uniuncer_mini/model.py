@@ -12,6 +12,9 @@ planner that reads its perception straight from the dataset.
     perception (vertices, class probabilities, velocities, b, queries) -> planner.Planner:
         tokens -> fusion [s_uncer, d_uncer] -> gate [uncer_gate] -> ego query -> 3 commands x K modes
 
+With planner_reads="decoded" the planner reads the decoded elements only (no decoder queries, no
+temporal features): what an instrument row reads, from the model's own perception.
+
 The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`, the gate
 `gate.UncertaintyGate`, the planner `planner.Planner`; with all three flags off this is the
 deterministic baseline, otherwise the same network. Every planner (MiniSparseDrive,
@@ -40,6 +43,7 @@ DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerab
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
+PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,8 @@ class ModelConfig:
     decoder_layers: int = 3            # layers of the map and agent decoders
     planner_layers: int = 3            # layers of the planner's ego-query decoder
     perception: str = "learned"        # "learned" (BEV decoders), or instruments: "ground_truth", "sensor" (dataset)
+    planner_reads: str = "all"         # learned perception: "all" (decoded elements + decoder queries + temporal
+                                       # features) or "decoded" (the decoded elements only, as an instrument row reads)
     map_queries: int = 24              # map element queries
     agent_queries: int = 20            # agent queries
     modes: int = 6                     # planning modes K per command
@@ -203,7 +209,8 @@ class MiniSparseDrive(PlanningModel):
         self.cfg = cfg
         d = cfg.d_model
         self.encoder = BEVEncoder(len(CURRENT_CHANNELS), d, (48, 96), grid=8, refine=1)
-        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4)
+        reads_all = cfg.planner_reads == "all"
+        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_all else None
         # perception: queries -> decoders -> class and Laplace heads
         self.map_query = nn.Parameter(torch.randn(cfg.map_queries, d) * 0.02)
         self.agent_proposals = AgentProposals(96, d, 16, cfg.agent_queries)
@@ -217,7 +224,7 @@ class MiniSparseDrive(PlanningModel):
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
         self.agent_velocity = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, 2))
-        self.planner = make_planner(cfg, anchors, temporal=True)
+        self.planner = make_planner(cfg, anchors, temporal=reads_all)
 
     # --- perception -----------------------------------------------------------------------------
     def _perceive(self, raster):
@@ -250,7 +257,9 @@ class MiniSparseDrive(PlanningModel):
         matched elements carry the world's true scale of their ground-truth element, not the predicted b."""
         p = {"map_points": out["map_mu"], "map_prob": out["map_logits"].softmax(-1).detach(),
              "agent_vertices": out["agent_vertices"], "agent_prob": out["agent_logits"].softmax(-1).detach(),
-             "agent_velocity": out["agent_velocity"], "map_query": out["map_query"], "agent_query": out["agent_query"]}
+             "agent_velocity": out["agent_velocity"]}
+        if self.cfg.planner_reads == "all":
+            p.update(map_query=out["map_query"], agent_query=out["agent_query"])
         oracle = self.cfg.uncertainty_source == "oracle"
         if self.cfg.s_uncer:
             p["map_b"] = self._oracle_scale(out["map_b"], out["map_matches"], batch["map_scale"]) if oracle else out["map_b"]
@@ -275,7 +284,7 @@ class MiniSparseDrive(PlanningModel):
             if self.cfg.uncertainty_source == "oracle":
                 self._match(out, batch)
         return {"perception": self.perception(out, batch), "ego_status": batch["ego_status"],
-                "temporal": self._temporal(batch["raster"])}
+                "temporal": self._temporal(batch["raster"]) if self.temporal_encoder is not None else None}
 
     def _match(self, out: dict, batch: dict):
         if "map_class" not in batch:

@@ -7,7 +7,7 @@ Perception is a dict of tensors, whoever made it (the BEV decoders of model.Mini
     agent_vertices (B, A, 5, 2)   4 corners + centre    agent_prob (B, A, AGENT_CLASSES + 1)
     agent_velocity (B, A, 2)      m/s
     map_b, agent_b (B, N, V, 2)   Laplace scales, where a branch has them (V: the vertices of agent_b)
-    map_query, agent_query (B, N, d)  decoder features, learned perception only
+    map_query, agent_query (B, N, d)  decoder features, learned perception only (not with planner_reads="decoded")
 
 Each element becomes one token (an MLP of its geometry, class probabilities and velocity, plus its
 decoder feature where there is one). Elements more likely "no object" than not are masked out of

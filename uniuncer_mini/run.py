@@ -166,7 +166,7 @@ def _parser() -> argparse.ArgumentParser:
                         ("--uncer-gate", "uncertainty-aware gate")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "uncertainty_source",
-                 "planner", "perception", "device"):
+                 "planner", "perception", "planner_reads", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
     for name in ("data_seed", "threads", "modes", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",

@@ -15,7 +15,7 @@ from .config import ConfigError, WorldConfig
 from .fusion import FUSION_INPUTS
 from .gate import GATE_TARGETS
 from .laplace import SCALE_ACTIVATIONS
-from .model import ModelConfig
+from .model import PLANNER_READS, ModelConfig
 from .planner import PERCEPTION_SOURCES
 
 PLANNERS = ("sparsedrive", "constant_velocity", "ego_mlp")
@@ -35,7 +35,7 @@ PRESETS = {
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
-           "perception": PERCEPTION_SOURCES, "preset": tuple(PRESETS), "device": DEVICES}
+           "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "preset": tuple(PRESETS), "device": DEVICES}
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,8 @@ class RunConfig:
     planner: str = "sparsedrive"     # "sparsedrive" (the model), or the reference planners "constant_velocity", "ego_mlp"
     perception: str = "learned"      # what the planner reads: "learned" (BEV decoders), or an instrument row's
                                      # "ground_truth" / "sensor" (rendered vertices; s_uncer, d_uncer: + true b)
+    planner_reads: str = "all"       # learned perception: "all" (decoded elements, decoder queries, temporal features)
+                                     # or "decoded" (the decoded elements only: what an instrument row reads)
     modes: int = 6                   # planning modes per command (SparseDrive: 6; 1 is a plain regression)
     # --- the experiment --------------------------------------------------------------------------
     preset: str = "quick"            # data size and schedule: "smoke" (tests), "quick" (minutes), "paper" (reference)
@@ -162,6 +164,13 @@ def validate(cfg: RunConfig) -> None:
             _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) always fuses the world's true b")
         if cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
+    if cfg.planner_reads != "all":
+        if cfg.planner != "sparsedrive" or cfg.perception != "learned":
+            _fail("planner_reads", "chooses what the learned model's planner reads; it needs planner 'sparsedrive' "
+                                   "and perception 'learned'")
+        if cfg.uncer_gate and cfg.gate_target == "temporal":
+            _fail("gate_target", "a planner that reads the decoded elements only has no temporal features; "
+                                 "use gate_target='ego'")
     if cfg.device == "cuda":
         import torch
         if not torch.cuda.is_available():
