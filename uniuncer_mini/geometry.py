@@ -97,11 +97,16 @@ def points_in_any_polygon(points: np.ndarray, polygons: list[np.ndarray]) -> np.
     return inside
 
 
+def vector_lengths(v: np.ndarray) -> np.ndarray:
+    """(...,) Euclidean lengths of vectors (..., 2): np.linalg.norm(v, axis=-1), the same bits,
+    without its Python overhead (the world calls this on arrays of a few dozen vectors)."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+
+
 def polyline_lengths(pts: np.ndarray) -> np.ndarray:
     """Cumulative arc length (N,) of a polyline (N, 2), starting at 0."""
-    d = pts[1:] - pts[:-1]
     out = np.zeros(len(pts))
-    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=out[1:])
+    np.cumsum(vector_lengths(pts[1:] - pts[:-1]), out=out[1:])
     return out
 
 

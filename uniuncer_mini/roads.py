@@ -11,7 +11,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .geometry import densify, polyline_lengths
+from .geometry import densify, polyline_lengths, vector_lengths
 
 LANE_WIDTH = 3.5
 REACH = 120.0  # roads run this far (m) from the layout's origin; the ego starts near it
@@ -63,7 +63,7 @@ def left_normals(ref: np.ndarray) -> np.ndarray:
     t = np.empty_like(ref)  # np.gradient(ref, axis=0), without its Python overhead
     t[1:-1] = (ref[2:] - ref[:-2]) / 2.0
     t[0], t[-1] = ref[1] - ref[0], ref[-1] - ref[-2]
-    t /= np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1])[:, None]
+    t /= vector_lengths(t)[:, None]
     out = np.empty_like(t)
     out[:, 0], out[:, 1] = -t[:, 1], t[:, 0]
     return out

@@ -85,16 +85,24 @@ def _agent_speeds(scene: ScoringScene, dt: float) -> np.ndarray:
     return np.concatenate([v, v[:, -1:]], 1)
 
 
+def nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each point (N, 2) is nearest the polyline (P, 2): (N,) distance, (N,) segment index k
+    and (N,) fraction t along segment k."""
+    a, seg = line[:-1], np.diff(line, axis=0)                               # (S, 2)
+    t = np.clip(((points[:, None] - a) * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0, 1)
+    d = np.linalg.norm(points[:, None] - (a + t[..., None] * seg), axis=-1)  # (N, S)
+    k = d.argmin(1)
+    rows = np.arange(len(points))
+    return d[rows, k], k, t[rows, k]
+
+
 def lane_distances(points: np.ndarray, lines: list) -> tuple[np.ndarray, np.ndarray]:
     """(N, L) distance of each point to each polyline, and (N, L) the polyline's heading at the
     nearest point (rad)."""
     dist, heading = np.full((len(points), len(lines)), np.inf), np.zeros((len(points), len(lines)))
     for j, line in enumerate(lines):
-        a, seg = line[:-1], np.diff(line, axis=0)                       # (S, 2)
-        t = np.clip(((points[:, None] - a) * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0, 1)
-        d = np.linalg.norm(points[:, None] - (a + t[..., None] * seg), axis=-1)  # (N, S)
-        k = d.argmin(1)
-        dist[:, j] = d[np.arange(len(points)), k]
+        dist[:, j], k, _ = nearest_on_polyline(points, line)
+        seg = np.diff(line, axis=0)
         heading[:, j] = np.arctan2(seg[k, 1], seg[k, 0])
     return dist, heading
 
@@ -106,10 +114,9 @@ def _straddles(corners: np.ndarray, scene: ScoringScene) -> np.ndarray:
     return inside.any(1).sum(-1) > 1
 
 
-def no_at_fault_collisions(states, scene, corners, hit, on_drivable, straddling, dt=DT) -> float:
+def no_at_fault_collisions(states, scene, corners, agents, hit, on_drivable, straddling, dt=DT) -> float:
     """NC: 1, or the worst at-fault collision (0 moving agents, 0.5 static objects), each agent
-    once; hit (A, T): where the ego box overlaps each agent."""
-    agents = _agent_corners(scene)
+    once; agents (A, T, 4, 2): their corners, hit (A, T): where the ego box overlaps each agent."""
     speeds = _agent_speeds(scene, dt)
     front = np.stack([corners[:, 0], corners[:, 1], corners[:, 1], corners[:, 0]], 1)  # the bumper as a thin polygon
     front_hit = polygons_overlap(front[None], agents)
@@ -153,13 +160,9 @@ def traffic_light_compliance(corners: np.ndarray, scene: ScoringScene) -> float:
 def ego_progress(states: np.ndarray, route: np.ndarray) -> float:
     """Metres the ego advanced along the route (its projection onto the route line), at least 0."""
     s = polyline_lengths(route)
-    seg = np.diff(route, axis=0)
-    ends = []
-    for p in states[[0, -1], :2]:
-        t = np.clip(((p - route[:-1]) * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0, 1)
-        k = np.linalg.norm(p - (route[:-1] + t[:, None] * seg), axis=1).argmin()
-        ends.append(s[k] + t[k] * (s[k + 1] - s[k]))
-    return max(ends[1] - ends[0], 0.0)
+    _, k, t = nearest_on_polyline(states[[0, -1], :2], route)
+    start, end = s[k] + t * (s[k + 1] - s[k])
+    return max(float(end - start), 0.0)
 
 
 def ego_progress_ratio(progress: float, best_progress: float) -> float:
@@ -167,9 +170,8 @@ def ego_progress_ratio(progress: float, best_progress: float) -> float:
     return 1.0 if best_progress < EP_MIN_PROGRESS else float(np.clip(progress / best_progress, 0.0, 1.0))
 
 
-def time_to_collision_within_bound(states, scene, hit, straddling, in_intersection) -> float:
+def time_to_collision_within_bound(states, scene, agents, hit, straddling, in_intersection) -> float:
     """TTC; an agent the ego has already touched (hit (A, T)) is NC's business, not TTC's."""
-    agents = _agent_corners(scene)
     T = len(states)
     touched = np.cumsum(hit, axis=1) > 0                                         # (A, T)
     for t in range(T):
@@ -245,13 +247,14 @@ def sub_metrics(states: np.ndarray, scene: ScoringScene, best_progress: float | 
     in_intersection = (points_in_any_polygon(centre, scene.intersections) if scene.intersections
                        else np.zeros(len(states), bool))
     progress = ego_progress(states, scene.route)
-    hit = polygons_overlap(corners[None], _agent_corners(scene))               # (A, T)
-    return {"NC": no_at_fault_collisions(states, scene, corners, hit, on_drivable, straddling),
+    agents = _agent_corners(scene)                                              # (A, T, 4, 2)
+    hit = polygons_overlap(corners[None], agents)                              # (A, T)
+    return {"NC": no_at_fault_collisions(states, scene, corners, agents, hit, on_drivable, straddling),
             "DAC": float(on_drivable.all()),
             "DDC": driving_direction_compliance(states, scene),
             "TLC": traffic_light_compliance(corners, scene),
             "EP": ego_progress_ratio(progress, progress if best_progress is None else best_progress),
-            "TTC": time_to_collision_within_bound(states, scene, hit, straddling, in_intersection),
+            "TTC": time_to_collision_within_bound(states, scene, agents, hit, straddling, in_intersection),
             "LK": lane_keeping(states, scene, in_intersection),
             "HC": history_comfort(states, history),
             "EC": extended_comfort(states, previous)}

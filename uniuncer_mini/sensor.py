@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import WorldConfig
-from .geometry import NEXT_CORNER, segments_cross
+from .geometry import NEXT_CORNER, segments_cross, vector_lengths
 
 CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
@@ -109,7 +109,7 @@ class Raster:
         if not len(a):
             return
         d = b - a
-        n = np.maximum(1, np.ceil(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) / SAMPLE_SPACING).astype(int))
+        n = np.maximum(1, np.ceil(vector_lengths(d) / SAMPLE_SPACING).astype(int))
         seg = np.repeat(np.arange(len(a)), n)
         n_seg = n[seg]
         frac = (np.arange(len(seg)) - (np.cumsum(n) - n)[seg]) / n_seg

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import polyline_lengths
+from .geometry import polyline_lengths, vector_lengths
 
 DT = 0.5                  # simulation step (s)
 RECORD_EVERY = 1          # record every step: 2 Hz
@@ -70,8 +70,7 @@ def lane_change_path(path_a: np.ndarray, path_b: np.ndarray, s_start: float, len
     """Path that follows path_a, moves onto path_b over `length` metres from s_start, then follows b."""
     i0 = int(s_start / PATH_STEP)
     i1 = min(len(path_a) - 1, i0 + max(2, int(length / PATH_STEP)))
-    diff = path_a[i0:i1 + 1, None, :] - path_b[None, :, :]
-    d = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+    d = vector_lengths(path_a[i0:i1 + 1, None, :] - path_b[None, :, :])
     nearest = path_b[d.argmin(axis=1)]
     u = np.linspace(0, 1, i1 - i0 + 1)[:, None]
     w = 0.5 - 0.5 * np.cos(np.pi * u)
@@ -110,7 +109,7 @@ class _Layout:
         n_veh = np.array([len(tr.vehicles) for tr in traffics])
         n_walk = np.array([len(tr.walkers) for tr in traffics])
         self.veh_start = np.cumsum(n_veh) - n_veh                 # each scene's ego
-        walk_start = np.cumsum(n_walk) - n_walk
+        self.walk_start = walk_start = np.cumsum(n_walk) - n_walk
         n_obs = n_veh + n_walk
         self.obs_start = np.cumsum(n_obs) - n_obs
         n = int(n_veh.sum())
@@ -235,10 +234,9 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]
     rec_w = np.zeros((N_RECORDS, W, 4))
     rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
     rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
-    rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], np.sqrt(w_vel[:, 0] * w_vel[:, 0] + w_vel[:, 1] * w_vel[:, 1]), 0)
-    walk_start = np.cumsum(lay.n_walk) - lay.n_walk
+    rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], vector_lengths(w_vel), 0)
     return [(rec_v[:, v0:v0 + nv], rec_w[:, w0:w0 + nw], st[::RECORD_EVERY])
-            for v0, nv, w0, nw, st in zip(lay.veh_start, lay.n_veh, walk_start, lay.n_walk, states)]
+            for v0, nv, w0, nw, st in zip(lay.veh_start, lay.n_veh, lay.walk_start, lay.n_walk, states)]
 
 
 def _vehicle_lights(traffic: Traffic, states: np.ndarray) -> np.ndarray:
@@ -266,7 +264,7 @@ def _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l
     rows = np.arange(len(s))
     kj = np.minimum(k[j], win_pts.shape[1] - 2)
     tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
-    tangent /= np.maximum(np.sqrt(tangent[:, 0] * tangent[:, 0] + tangent[:, 1] * tangent[:, 1]), 1e-9)[:, None]
+    tangent /= np.maximum(vector_lengths(tangent), 1e-9)[:, None]
     lead_v = np.maximum((obs_vel[po[j]] * tangent).sum(1), 0.0)
     return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
 
