@@ -10,9 +10,10 @@ from uniuncer_mini.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.gate import UncertaintyGate
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.matching import match, vertex_cost
+from uniuncer_mini.losses import planning_terms
 from uniuncer_mini.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch, InstrumentPlanner,
-                                 MiniSparseDrive, ModelConfig, box_vertices)
-from uniuncer_mini.planner import dataset_perception
+                                 MiniSparseDrive, ModelConfig, box_vertices, make_planner)
+from uniuncer_mini.planner import PlannerEnsemble, dataset_perception, select_plan
 from uniuncer_mini.train import planner_input_cache, planning_anchors, to_batch
 from uniuncer_mini.world import generate
 
@@ -247,3 +248,36 @@ def test_planner_input_cache_is_what_the_forward_pass_feeds_the_planner(scenes, 
     assert tensors(cache).keys() == tensors(full).keys()
     for key, value in tensors(full).items():
         torch.testing.assert_close(tensors(cache)[key], value, msg=key)
+
+
+def _ensemble(scenes, members):
+    torch.manual_seed(1)
+    return make_planner(ModelConfig(planner_ensemble=members, perception="ground_truth"), planning_anchors(scenes, 6, 0),
+                        temporal=False).eval()
+
+
+def test_an_ensemble_plans_the_mean_of_its_members_plans_and_trains_on_their_mean_loss(scenes):
+    ensemble = _ensemble(scenes, 3)
+    assert isinstance(ensemble, PlannerEnsemble) and len(ensemble.members) == 3
+    batch = to_batch(scenes, slice(0, 4))
+    inputs = {"perception": dataset_perception(batch, "ground_truth"), "ego_status": batch["ego_status"]}
+    with torch.no_grad():
+        out = ensemble(**inputs)
+        members = [m(**inputs) for m in ensemble.members]
+    by_hand = torch.stack([select_plan(m, batch["command"]) for m in members]).mean(0)
+    assert torch.allclose(select_plan(out, batch["command"]), by_hand)
+    assert len({round(float(select_plan(m, batch["command"]).abs().sum()), 4) for m in members}) == 3  # distinct inits
+    loss, each = planning_terms(ensemble.anchors, out, batch), [planning_terms(ensemble.anchors, m, batch) for m in members]
+    for name in loss:
+        assert torch.allclose(loss[name], sum(t[name] for t in each) / 3)
+
+
+def test_an_ensemble_of_copies_plans_what_one_member_plans(scenes):
+    ensemble = _ensemble(scenes, 2)
+    ensemble.members[1].load_state_dict(ensemble.members[0].state_dict())
+    batch = to_batch(scenes, slice(0, 4))
+    inputs = {"perception": dataset_perception(batch, "ground_truth"), "ego_status": batch["ego_status"]}
+    with torch.no_grad():
+        assert torch.allclose(select_plan(ensemble(**inputs), batch["command"]),
+                              select_plan(ensemble.members[0](**inputs), batch["command"]))
+    assert not isinstance(_ensemble(scenes, 1), PlannerEnsemble)  # one member: the plain planner, as before

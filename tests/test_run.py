@@ -12,6 +12,7 @@ from uniuncer_mini import losses, run
 from uniuncer_mini.config import ConfigError
 from uniuncer_mini.losses import NonFiniteLoss
 from uniuncer_mini.runconfig import RunConfig
+from uniuncer_mini.train import predict_plans
 
 PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
 UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman")]
@@ -94,6 +95,17 @@ def test_a_run_whose_planner_reads_the_decoded_elements_only(tmp_path):
     assert m["l2_avg"] > 0 and json.loads((tmp_path / "decoded" / "config.json").read_text())["planner_reads"] == "decoded"
 
 
+def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
+    cfg = RunConfig(preset="smoke", s_uncer=True, d_uncer=True, uncer_gate=True, planner_ensemble=2,
+                    out=str(tmp_path / "ensemble"))
+    m = run.run_experiment(cfg, progress=False)
+    assert m["l2_avg"] > 0
+    _, model = run.load_model(tmp_path / "ensemble")
+    assert len(model.planner.members) == 2
+    with np.load(tmp_path / "ensemble" / "per_scene.npz") as z:
+        np.testing.assert_allclose(predict_plans(model, run.test_split(cfg, progress=False)), z["plan"], atol=1e-5)
+
+
 @pytest.mark.parametrize("values, field", [
     ({"s_uncer": "true"}, "s_uncer"),
     ({"seed": 1.5}, "seed"),
@@ -107,6 +119,8 @@ def test_a_run_whose_planner_reads_the_decoded_elements_only(tmp_path):
     ({"world": {"noise_base": -1}}, "world"),
     ({"planner_reads": "decoded", "perception": "sensor"}, "planner_reads"),
     ({"planner_reads": "decoded", "uncer_gate": True}, "gate_target"),
+    ({"planner_ensemble": 0}, "planner_ensemble"),
+    ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),
     ({"colour": "red"}, "colour"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):

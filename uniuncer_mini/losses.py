@@ -81,7 +81,11 @@ def losses(model, out: dict, batch: dict) -> dict:
 
 def planning_terms(anchors: torch.Tensor, out: dict, batch: dict) -> dict:
     """Winner-takes-all L1 on the mode of the expert's command nearest the expert, and mode
-    classification: the whole loss of a planner without perception heads."""
+    classification: the whole loss of a planner without perception heads; of an ensemble
+    (planner.PlannerEnsemble), the mean of its members' terms."""
+    if "members" in out:
+        terms = [planning_terms(anchors, member, batch) for member in out["members"]]
+        return {name: sum(t[name] for t in terms) / len(terms) for name in terms[0]}
     command = batch["command"].long()
     best = planning_target_mode(out, anchors, command, batch["ego_future"])
     i = torch.arange(len(command))

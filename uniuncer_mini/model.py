@@ -35,7 +35,7 @@ from .losses import losses, planning_terms
 from .matching import gather_matched, match
 from .observe import N_HIST
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
-                      dataset_perception, decoder, select_plan)
+                      PlannerEnsemble, dataset_perception, decoder, select_plan)
 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9]  # map channels, vehicles + vulnerable at t0, t-1, t-2
 MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was
@@ -67,6 +67,7 @@ class ModelConfig:
     map_queries: int = 24              # map element queries
     agent_queries: int = 20            # agent queries
     modes: int = 6                     # planning modes K per command
+    planner_ensemble: int = 1          # planners from their own initialisations; >1: the plan is their mean
 
 
 def box_vertices(box: torch.Tensor) -> torch.Tensor:
@@ -82,10 +83,12 @@ def box_vertices(box: torch.Tensor) -> torch.Tensor:
     return torch.cat([corners, torch.stack([x, y], -1)[..., None, :]], -2)
 
 
-def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool) -> Planner:
+def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool) -> Planner | PlannerEnsemble:
     branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
-    return Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
-                   cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
+    members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
+                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
+               for _ in range(cfg.planner_ensemble)]
+    return members[0] if len(members) == 1 else PlannerEnsemble(members)
 
 
 class BEVEncoder(nn.Module):

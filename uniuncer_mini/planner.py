@@ -134,6 +134,30 @@ class Planner(nn.Module):
         return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
 
 
+class PlannerEnsemble(nn.Module):
+    """Planners of the same design, each from its own initialisation, read the same inputs; the
+    plan for a command is the mean of the members' plans (their highest-scoring modes). By the
+    triangle inequality the mean plan is never farther from the expert than the members are on
+    average, and it averages out the spread between initialisations that single runs show.
+    Out: trajectories (B, 3, 1, 6, 2) (one mode: the mean plan), mode_logits zeros, gate (the
+    members' mean, or None), prior, and "members" (each member's output, for the planning loss)."""
+
+    def __init__(self, members: list[Planner]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.register_buffer("anchors", members[0].anchors.clone())
+
+    def forward(self, perception: dict, ego_status: torch.Tensor, temporal: torch.Tensor | None = None) -> dict:
+        outs = [m(perception, ego_status, temporal) for m in self.members]
+        best = [o["trajectories"].gather(2, o["mode_logits"].argmax(-1)[..., None, None, None].expand(-1, -1, 1, N_FUT, 2))
+                for o in outs]                                           # (B, 3, 1, 6, 2) each
+        plans = torch.stack(best).mean(0)
+        gates = [o["gate"] for o in outs]
+        return {"trajectories": plans, "mode_logits": plans.new_zeros(plans.shape[:3]),
+                "gate": None if gates[0] is None else torch.stack(gates).mean(0), "prior": outs[0]["prior"],
+                "members": outs}
+
+
 def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
     """(B, 6, 2): the highest-scoring mode among those of the given command."""
     i = torch.arange(len(command))

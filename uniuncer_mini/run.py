@@ -169,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
                  "planner", "perception", "planner_reads", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
-    for name in ("data_seed", "threads", "modes", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
+    for name in ("data_seed", "threads", "modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
                  "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)
     p.add_argument("--lr", type=float)

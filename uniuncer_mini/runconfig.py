@@ -57,6 +57,8 @@ class RunConfig:
     planner_reads: str = "all"       # learned perception: "all" (decoded elements, decoder queries, temporal features)
                                      # or "decoded" (the decoded elements only: what an instrument row reads)
     modes: int = 6                   # planning modes per command (SparseDrive: 6; 1 is a plain regression)
+    planner_ensemble: int = 1        # planners from their own initialisations, trained together; >1: the plan
+                                     # is the mean of theirs (less spread between seeds, K times the planner's cost)
     # --- the experiment --------------------------------------------------------------------------
     preset: str = "quick"            # data size and schedule: "smoke" (tests), "quick" (minutes), "paper" (reference)
     seed: int = 0                    # model initialisation and batch order
@@ -144,8 +146,8 @@ def validate(cfg: RunConfig) -> None:
             _fail(name, f"must be >= 0, got {getattr(cfg, name)}")
     if cfg.planner_epochs is not None and cfg.planner_epochs < 0:
         _fail("planner_epochs", f"must be >= 0, got {cfg.planner_epochs}")
-    for name in ("modes", "train_scenes", "planner_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
-        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:  # modes is never None
+    for name in ("modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
+        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:  # modes, planner_ensemble: never None
             _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
@@ -153,6 +155,8 @@ def validate(cfg: RunConfig) -> None:
         _fail("gate_bias", f"must be in [-10, 10] (a sigmoid bias), got {cfg.gate_bias}")
     if cfg.uncertainty_source == "oracle" and not (cfg.s_uncer or cfg.d_uncer):
         _fail("uncertainty_source", "'oracle' feeds the fusion module, which needs s_uncer or d_uncer")
+    if cfg.planner != "sparsedrive" and cfg.planner_ensemble != 1:
+        _fail("planner_ensemble", f"the reference planner {cfg.planner!r} is a single planner; leave it at 1")
     if cfg.planner != "sparsedrive" and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
         _fail("planner", f"the reference planner {cfg.planner!r} has no uncertainty modules; unset the flags")
     if cfg.perception != "learned":
