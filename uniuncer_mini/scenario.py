@@ -12,10 +12,10 @@ import numpy as np
 from .config import LAYOUTS, WorldConfig
 from .geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
 from .roads import BUILDERS, LANE_WIDTH, RoadMap
-from .traffic import (CLASS_SIZE, PATH_STEP, T_START, Traffic, Vehicle, Walker, build_path, lane_change_path,
-                      simulate)
+from .traffic import (CLASS_SIZE, DT, N_RECORDS, PATH_STEP, Traffic, Vehicle, Walker, build_path,
+                      lane_change_path, simulate)
 
-CURRENT = 3               # index of the current frame among the 10 records
+CURRENT = 3               # index of the current frame among the records (history = CURRENT + 1 records)
 EVENTS = ("none", "brake", "cut_in", "pedestrian", "light")
 AGENT_CLASSES = ("car", "truck", "cyclist", "pedestrian", "obstacle")
 MAX_ATTEMPTS = 30
@@ -32,6 +32,8 @@ class RawScene:
     classes: np.ndarray      # (A,) index into AGENT_CLASSES
     lights: np.ndarray       # (10, G) light states
     attempts: int
+    route: np.ndarray        # (P, 2) the expert's path (its route's centre lines, any lane change), world frame
+    current: int = CURRENT   # index of the frame at t = 0 (more history records: a longer timeline)
 
 
 def _route(road: RoadMap, lane: int, rng, depth: int = 4) -> list[int]:
@@ -83,20 +85,23 @@ def build_scene(cfg: WorldConfig, rng: np.random.Generator, split: str = "stage1
     return build_scenes(cfg, [rng], split)[0]
 
 
-def build_scenes(cfg: WorldConfig, rngs: list, split: str = "stage1") -> list[RawScene]:
-    """One scene per random stream. A scene draws its layout, then, attempt after attempt, its road
-    and traffic until the expert is valid; the traffic of all scenes runs in one batch per attempt
-    (the streams are the scenes' own, so batching changes nothing a scene draws)."""
+def build_scenes(cfg: WorldConfig, rngs: list, split: str = "stage1", history: int = CURRENT + 1,
+                 future: int = N_RECORDS - CURRENT - 1) -> list[RawScene]:
+    """One scene per random stream, recorded at 2 Hz: `history` records up to t = 0 (included) and
+    `future` after it. A scene draws its layout, then, attempt after attempt, its road and traffic
+    until the expert is valid over the whole future; the traffic of all scenes runs in one batch
+    per attempt (the streams are the scenes' own, so batching changes nothing a scene draws)."""
+    t_start = -(history - 1) * DT
     mix = np.asarray(cfg.layout_mix, float)
     layouts = [int(rng.choice(len(LAYOUTS), p=mix / mix.sum())) for rng in rngs]
     scenes: list = [None] * len(rngs)
     pending = list(range(len(rngs)))
     for attempt in range(1, MAX_ATTEMPTS + 1):
-        drafts = [_draft(cfg, rngs[i], layouts[i], split == "stage2") for i in pending]
-        records = simulate([d.traffic for d in drafts])
+        drafts = [_draft(cfg, rngs[i], layouts[i], split == "stage2", t_start) for i in pending]
+        records = simulate([d.traffic for d in drafts], n_records=history + future, t_start=t_start)
         failed = []
         for i, draft, rec in zip(pending, drafts, records):
-            scenes[i] = _finish(draft, *rec, attempt)
+            scenes[i] = _finish(draft, *rec, attempt, history - 1)
             if scenes[i] is None:
                 failed.append(i)
         pending = failed
@@ -105,7 +110,7 @@ def build_scenes(cfg: WorldConfig, rngs: list, split: str = "stage1") -> list[Ra
     raise RuntimeError(f"no valid expert found for a {LAYOUTS[layouts[pending[0]]]} scene in {MAX_ATTEMPTS} attempts")
 
 
-def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
+def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float) -> _Draft:
     road = BUILDERS[LAYOUTS[layout]](rng)
     lane, s_lo, s_hi = road.ego_starts[rng.integers(len(road.ego_starts))]
     route = _route(road, lane, rng)
@@ -113,7 +118,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
     speed = road.speed_limit
     v0 = float(rng.uniform(0.6, 1.0)) * speed
     s_now = float(rng.uniform(s_lo, s_hi))
-    s_start = max(2.0, s_now - 1.5 * v0)
+    s_start = max(2.0, s_now + t_start * v0)  # where the ego was at the first record
     left, right = road.lanes[lane].neighbours
     if LAYOUTS[layout] in ("straight", "curve") and rng.random() < 0.25 and max(left, right) >= 0:
         target = left if (left >= 0 and (right < 0 or rng.random() < 0.5)) else right
@@ -187,7 +192,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
         s_src = _point_s(src_path, path[int(s_start)]) + float(rng.uniform(4, 14))
         veh = _vehicle(src_path, s_src, "car", rng, v0 * float(rng.uniform(0.8, 1.0)))
         veh.v = veh.v_des
-        s_change = s_src + veh.v * (t_event - T_START)
+        s_change = s_src + veh.v * (t_event - t_start)
         veh.path = lane_change_path(src_path, path, s_change, max(12.0, veh.v * float(rng.uniform(2.0, 3.0))))
         vehicles.append(veh)
     elif event == "light":
@@ -212,7 +217,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
             d = walk[i + 1] - walk[i]
             w, l = _size("pedestrian", rng)
             walkers.append(Walker(start=walk[i], velocity=d / np.linalg.norm(d) * rng.uniform(0.8, 1.6) * rng.choice([-1, 1]),
-                                  walk_from=T_START, width=w, length=l))
+                                  walk_from=t_start, width=w, length=l))
     n_walk = len(walkers)
     for _ in range(int(rng.integers(0, cfg.max_static_obstacles + 1))):
         walk = road.sidewalks[rng.integers(len(road.sidewalks))]
@@ -225,7 +230,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool) -> _Draft:
     return _Draft(road, layout, event, Traffic(vehicles, walkers, lights, light_change), n_walk)
 
 
-def _finish(draft: _Draft, rec_v, rec_w, rec_l, attempt: int) -> RawScene | None:
+def _finish(draft: _Draft, rec_v, rec_w, rec_l, attempt: int, current: int) -> RawScene | None:
     """The scene from its draft and the records of its traffic; None when the expert is not valid."""
     vehicles, walkers = draft.traffic.vehicles, draft.traffic.walkers
     agents = np.concatenate([rec_v[:, 1:], rec_w], axis=1).transpose(1, 0, 2)
@@ -233,18 +238,18 @@ def _finish(draft: _Draft, rec_v, rec_w, rec_l, attempt: int) -> RawScene | None
     classes = np.array([AGENT_CLASSES.index(v.cls) for v in vehicles[1:]] + [3] * draft.n_walkers
                        + [4] * (len(walkers) - draft.n_walkers), dtype=np.int8)
     ego_rec = rec_v[:, 0]
-    if not _expert_is_valid(draft.road, ego_rec, agents, sizes):
+    if not _expert_is_valid(draft.road, ego_rec, agents, sizes, current):
         return None
     return RawScene(road=draft.road, layout=draft.layout, event=EVENTS.index(draft.event), ego=ego_rec, agents=agents,
-                    sizes=sizes, classes=classes, lights=rec_l, attempts=attempt)
+                    sizes=sizes, classes=classes, lights=rec_l, attempts=attempt, route=vehicles[0].path, current=current)
 
 
-def _expert_is_valid(road: RoadMap, ego: np.ndarray, agents: np.ndarray, sizes: np.ndarray) -> bool:
+def _expert_is_valid(road: RoadMap, ego: np.ndarray, agents: np.ndarray, sizes: np.ndarray, current: int) -> bool:
     """The expert's future, judged exactly as the open-loop metric judges a plan, plus the drivable area."""
-    origin, yaw0 = ego[CURRENT, :2], ego[CURRENT, 2]
-    future = to_frame(ego[CURRENT + 1:, :2], origin, yaw0)
+    origin, yaw0 = ego[current, :2], ego[current, 2]
+    future = to_frame(ego[current + 1:, :2], origin, yaw0)
     if len(agents):
-        fut = agents[:, CURRENT + 1:]
+        fut = agents[:, current + 1:]
         poses = np.concatenate([to_frame(fut[..., :2], origin, yaw0), (fut[..., 2:3] - yaw0)], axis=-1)
         if trajectory_collisions(future, poses, sizes, np.ones(poses.shape[:2], bool)).any():
             return False

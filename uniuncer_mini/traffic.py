@@ -3,8 +3,9 @@ pure pursuit, speed from the intelligent driver model (IDM) towards the nearest 
 corridor, red lights and scripted events; pedestrians walking straight. The ego (vehicle 0) is the
 expert: the same driver, but it sees the ground truth, including where every agent is heading.
 
-All vehicles are simulated together from t = -1.5 s to t = +3 s; states are recorded at 2 Hz, so
-record 3 is the current frame, records 0..3 the history, 4..9 the future.
+All vehicles are simulated together, by default from t = -1.5 s to t = +3 s; states are recorded
+at 2 Hz, so record 3 is the current frame, records 0..3 the history, 4..9 the future (a longer
+timeline, as the two-stage benchmark's 4 s plans need, is a parameter of `simulate`).
 """
 from __future__ import annotations
 
@@ -127,10 +128,11 @@ class _Layout:
         self.n_veh, self.n_walk, self.n_obs = n_veh, n_walk, n_obs
 
 
-def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]:
-    """Run the world of each scene, all scenes in one batch (they never interact). For each scene:
-    records (N_RECORDS, V, 4) = (x, y, yaw, v) of its vehicles, (N_RECORDS, W, 4) of its walkers,
-    and its light states (N_RECORDS, G)."""
+def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int = N_RECORDS,
+             t_start: float = T_START) -> list[tuple]:
+    """Run the world of each scene, all scenes in one batch (they never interact), from t_start for
+    n_records records. For each scene: records (n_records, V, 4) = (x, y, yaw, v) of its vehicles,
+    (n_records, W, 4) of its walkers, and its light states (n_records, G)."""
     lay = _Layout(traffics)
     vehicles = [v for tr in traffics for v in tr.vehicles]
     walkers = [w for tr in traffics for w in tr.walkers]
@@ -176,8 +178,8 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]
     taus = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
 
     # walkers and lights do not react: their whole run at once
-    n_steps = (N_RECORDS - 1) * RECORD_EVERY
-    times = T_START + np.arange(n_steps + 1) * DT
+    n_steps = (n_records - 1) * RECORD_EVERY
+    times = t_start + np.arange(n_steps + 1) * DT
     walking = times[:, None] >= w_from                                           # (steps, W)
     w_xy_all = w_start + w_vel * np.maximum(times[:, None] - w_from, 0)[..., None]
     w_vel_all = w_vel * walking[..., None]
@@ -185,7 +187,7 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]
               for tr in traffics]
     light = np.concatenate([_vehicle_lights(tr, st) for tr, st in zip(traffics, states)], 1)  # (steps, N)
     red, yellow = light == 2, light == 1
-    rec_v = np.zeros((N_RECORDS, N, 4))
+    rec_v = np.zeros((n_records, N, 4))
     for step, t in enumerate(times.tolist()):
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY
@@ -231,7 +233,7 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8) -> list[tuple]
         yaw = yaw + v / wheelbase * np.tan(steer) * DT
         v = np.maximum(v + acc * DT, 0.0)
 
-    rec_w = np.zeros((N_RECORDS, W, 4))
+    rec_w = np.zeros((n_records, W, 4))
     rec_w[:, :, :2] = w_xy_all[::RECORD_EVERY]
     rec_w[:, :, 2] = np.arctan2(w_vel[:, 1], w_vel[:, 0])
     rec_w[:, :, 3] = np.where(walking[::RECORD_EVERY], vector_lengths(w_vel), 0)
