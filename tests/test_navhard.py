@@ -8,8 +8,9 @@ from uniuncer_mini.config import WorldConfig
 from uniuncer_mini.epdms import epdms
 from uniuncer_mini.geometry import to_frame
 from uniuncer_mini.observe import observe
-from uniuncer_mini.scenario import CURRENT
+from uniuncer_mini.scenario import CURRENT, agent_records
 from uniuncer_mini.scorer import ego_corners, ego_progress
+from uniuncer_mini.traffic import simulate as run_traffic
 
 
 @pytest.fixture(scope="module")
@@ -67,16 +68,43 @@ def test_a_constant_speed_straight_plan_is_tracked_on_it():
     np.testing.assert_allclose(states[:, 3], v, atol=0.2)
 
 
+def test_an_ego_scripted_where_it_was_changes_nothing_and_traffic_reacts_to_an_ego_that_stops(groups):
+    changed = 0
+    for raw in groups[:12]:
+        again = run_traffic([raw.traffic], n_records=len(raw.ego), t_start=-raw.current * navhard.RECORD_DT,
+                            ego_scripts=[np.where(np.arange(len(raw.ego))[:, None] > raw.current, raw.ego, np.nan)])[0]
+        np.testing.assert_array_equal(again[0][:, 0], raw.ego)
+        np.testing.assert_array_equal(agent_records(again[0], again[1]), raw.agents)
+        stop = navhard.track_plan(np.zeros((8, 2)), float(raw.ego[raw.current, 3]))
+        reacted = navhard.react(raw, 0, stop)
+        original = navhard.frame(raw, 0)
+        np.testing.assert_array_equal(reacted.agents[:, :CURRENT + 1], original.agents[:, :CURRENT + 1])  # the past
+        walkers = raw.classes >= 3
+        np.testing.assert_array_equal(reacted.agents[walkers], original.agents[walkers])               # replayed
+        changed += not np.array_equal(reacted.agents, original.agents)
+        np.testing.assert_allclose(reacted.ego[CURRENT + 1:, 3], stop[5::5, 3], atol=1e-9)          # put there
+    assert changed > 0
+
+
 def test_the_expert_scores_above_standing_still_and_rarely_fails_a_multiplier(groups):
     expert, still = [], []
     for raw in groups:
         f = navhard.frame(raw, 0)
-        scene = navhard.scoring_scene(f)
         sample = observe(f, WorldConfig(), np.random.default_rng(0), False)
-        sub, states = navhard.score_plan(sample["ego_future"][:, :2], f, scene)
+        sub, states = navhard.score_plan(sample["ego_future"][:, :2], raw, 0)
         expert.append(sub)
-        still.append(navhard.score_plan(np.zeros((8, 2)), f, scene, ego_progress(states, scene.route))[0])
+        route = navhard.scoring_scene(f).route
+        still.append(navhard.score_plan(np.zeros((8, 2)), raw, 0, ego_progress(states, route))[0])
     expert, still = ({m: np.array([s[m] for s in rows]) for m in rows[0]} for rows in (expert, still))
     assert np.all(expert["EP"] == 1)           # its own progress is the best
     assert expert["NC"].mean() >= 0.9 and expert["DAC"].mean() >= 0.9
     assert epdms(expert).mean() > epdms(still).mean() and still["EP"].mean() < 0.8
+
+
+def test_cli_scores_the_reference_plans_and_refuses_bad_arguments(capsys):
+    assert navhard.main(["--groups", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| expert |" in out and "| constant velocity |" in out and "EPDMS" in out
+    with pytest.raises(SystemExit) as exit_info:
+        navhard.main(["--groups", "0"])
+    assert exit_info.value.code == 2 and "--groups" in capsys.readouterr().err

@@ -163,5 +163,11 @@ def to_frame(points: np.ndarray, origin_xy: np.ndarray, origin_yaw: float) -> np
     return out
 
 
+def from_frame(points: np.ndarray, origin_xy: np.ndarray, origin_yaw: float) -> np.ndarray:
+    """The world points of points (..., 2) expressed in the frame at origin_xy, origin_yaw (to_frame's inverse)."""
+    c, s = np.cos(origin_yaw), np.sin(origin_yaw)
+    return np.stack([c * points[..., 0] - s * points[..., 1], s * points[..., 0] + c * points[..., 1]], -1) + origin_xy
+
+
 def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -10,8 +10,9 @@ area, lane centre lines, the expert's route, junction areas and red-light zones.
 tracks an 8-pose plan (simulation.simulate: LQR on a kinematic bicycle) and scores the tracked
 states (scorer.sub_metrics).
 
-Not yet here: agents reacting to the ego's plan (they replay the world's run), the stage-2
-candidates, the planners of the benchmark.
+Agents react to the plan (`react`): the group's world run again, the ego put where the tracked
+plan has it at every record, the other vehicles' IDM seeing it as any vehicle (pedestrians walk on
+as recorded). Not yet here: the stage-2 candidates, the planners of the benchmark.
 """
 from __future__ import annotations
 
@@ -20,11 +21,12 @@ import dataclasses
 import numpy as np
 
 from .config import WorldConfig
-from .geometry import to_frame, wrap_angle
+from .geometry import from_frame, to_frame, wrap_angle
 from .roads import LANE_WIDTH, left_normals
-from .scenario import AGENT_CLASSES, CURRENT, RawScene, build_scenes
+from .scenario import AGENT_CLASSES, CURRENT, RawScene, agent_records, build_scenes
 from .scorer import CYCLIST, PEDESTRIAN, REAR_AXLE_TO_CENTRE, STATIC, VEHICLE, ScoringScene, sub_metrics
-from .simulation import DT, simulate
+from .simulation import DT, HEADING, SPEED, X, Y, simulate
+from .traffic import simulate as run_traffic
 
 HISTORY, FUTURE = CURRENT + 2, 8    # records up to t = 0 (one more than a scene: the companion's history)
 RECORD_DT = 0.5                     # s between records
@@ -123,10 +125,74 @@ def track_plan(plan: np.ndarray, speed: float) -> np.ndarray:
     return simulate(PLAN_TIMES, rear, np.array([-REAR_AXLE_TO_CENTRE, 0.0, 0.0, speed, 0.0, 0.0]))
 
 
-def score_plan(plan: np.ndarray, scene: RawScene, scoring: ScoringScene | None = None,
-               best_progress: float | None = None, previous: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
-    """(the nine sub-metrics, the tracked states) of an 8-pose plan (8, 2) in a scene's ego frame;
-    best_progress and previous (the tracked states of the plan 0.5 s earlier) as scorer.sub_metrics."""
-    scoring = scoring_scene(scene) if scoring is None else scoring
-    states = track_plan(plan, float(scene.ego[scene.current, 3]))
+def react(group: RawScene, half: int, states: np.ndarray) -> RawScene:
+    """The frame `half` of a group (`frame`) with its world run again, the ego at the tracked states
+    (STEPS, 6) (rear axle, in that frame's ego frame) at every record after the frame's t = 0."""
+    now = group.current - half
+    origin, yaw0 = group.ego[now, :2], group.ego[now, 2]
+    at = states[::round(RECORD_DT / DT)][1:]                                    # the FUTURE records
+    centre = at[:, [X, Y]] + REAR_AXLE_TO_CENTRE * np.stack([np.cos(at[:, HEADING]), np.sin(at[:, HEADING])], 1)
+    script = np.full((len(group.ego), 4), np.nan)
+    rows = now + 1 + np.arange(FUTURE)   # within the run for both halves: it records FUTURE after t = 0
+    script[rows, :2] = from_frame(centre, origin, yaw0)
+    script[rows, 2], script[rows, 3] = at[:, HEADING] + yaw0, at[:, SPEED]
+    rec_v, rec_w, rec_l = run_traffic([group.traffic], n_records=len(group.ego), t_start=-group.current * RECORD_DT,
+                                      ego_scripts=[script])[0]
+    return frame(dataclasses.replace(group, ego=rec_v[:, 0], agents=agent_records(rec_v, rec_w), lights=rec_l), half)
+
+
+def score_plan(plan: np.ndarray, group: RawScene, half: int, best_progress: float | None = None,
+               previous: np.ndarray | None = None, reactive: bool = True) -> tuple[dict, np.ndarray]:
+    """(the nine sub-metrics, the tracked states) of an 8-pose plan (8, 2) in the ego frame of a
+    group's frame `half`, its agents reacting to the tracked plan (or, reactive=False, replaying
+    the world's run); best_progress and previous (the tracked states of the plan 0.5 s earlier)
+    as scorer.sub_metrics."""
+    scene = frame(group, half)
+    states = track_plan(plan, float(scene.ego[CURRENT, 3]))
+    scoring = scoring_scene(react(group, half, states) if reactive else scene)
     return sub_metrics(states, scoring, best_progress, previous=previous), states
+
+
+def reference_plans(scene: RawScene, sample: dict) -> dict:
+    """Plans that need no training, (8, 2) in the frame's ego frame: the expert's own future,
+    standing still, and constant velocity straight ahead at the ego's speed."""
+    speed = float(scene.ego[CURRENT, 3])
+    return {"expert": sample["ego_future"][:, :2], "standing still": np.zeros((FUTURE, 2)),
+            "constant velocity": np.stack([speed * PLAN_TIMES[1:], np.zeros(FUTURE)], 1)}
+
+
+def main(argv=None) -> int:
+    """python -m uniuncer_mini.navhard --groups 60: the stage-1 sub-metrics and EPDMS (%) of the
+    reference plans over both halves of the groups, agents reacting; EP against the expert's progress."""
+    import argparse
+    from tqdm import tqdm
+    from .epdms import SUB_METRICS, epdms
+    from .observe import observe
+    from .scorer import ego_progress
+    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.navhard", description=main.__doc__)
+    parser.add_argument("--groups", type=int, default=60, help="groups (two frames each), default 60")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.groups < 1:
+        parser.error(f"--groups must be >= 1, got {args.groups}")
+    cfg = WorldConfig()
+    rows: dict = {}
+    for g, group in enumerate(tqdm(build_groups(cfg, args.seed, range(args.groups)), desc="groups", unit="group")):
+        for half in (0, 1):
+            scene = frame(group, half)
+            plans = reference_plans(scene, observe(scene, cfg, np.random.default_rng([args.seed, g, half]), False))
+            sub, states = score_plan(plans.pop("expert"), group, half)
+            best = ego_progress(states, scoring_scene(scene).route)
+            rows.setdefault("expert", []).append(sub)
+            for name, plan in plans.items():
+                rows.setdefault(name, []).append(score_plan(plan, group, half, best)[0])
+    print("| plan | " + " | ".join(SUB_METRICS) + " | EPDMS |\n|:--|" + "--|" * (len(SUB_METRICS) + 1))
+    for name, subs in rows.items():
+        table = {m: np.array([s[m] for s in subs]) for m in SUB_METRICS}
+        print(f"| {name} | " + " | ".join(f"{100 * table[m].mean():.1f}" for m in SUB_METRICS)
+              + f" | {100 * epdms(table).mean():.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

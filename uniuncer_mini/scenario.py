@@ -33,6 +33,7 @@ class RawScene:
     lights: np.ndarray       # (10, G) light states
     attempts: int
     route: np.ndarray        # (P, 2) the expert's path (its route's centre lines, any lane change), world frame
+    traffic: Traffic         # what was simulated (traffic.simulate runs it again, e.g. with the ego scripted)
     current: int = CURRENT   # index of the frame at t = 0 (more history records: a longer timeline)
 
 
@@ -233,15 +234,22 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
 def _finish(draft: _Draft, rec_v, rec_w, rec_l, attempt: int, current: int) -> RawScene | None:
     """The scene from its draft and the records of its traffic; None when the expert is not valid."""
     vehicles, walkers = draft.traffic.vehicles, draft.traffic.walkers
-    agents = np.concatenate([rec_v[:, 1:], rec_w], axis=1).transpose(1, 0, 2)
+    agents = agent_records(rec_v, rec_w)
     sizes = np.array([(v.width, v.length) for v in vehicles[1:]] + [(w.width, w.length) for w in walkers]).reshape(-1, 2)
-    classes = np.array([AGENT_CLASSES.index(v.cls) for v in vehicles[1:]] + [3] * draft.n_walkers
-                       + [4] * (len(walkers) - draft.n_walkers), dtype=np.int8)
     ego_rec = rec_v[:, 0]
     if not _expert_is_valid(draft.road, ego_rec, agents, sizes, current):
         return None
+    classes = np.array([AGENT_CLASSES.index(v.cls) for v in vehicles[1:]] + [3] * draft.n_walkers
+                       + [4] * (len(walkers) - draft.n_walkers), dtype=np.int8)
     return RawScene(road=draft.road, layout=draft.layout, event=EVENTS.index(draft.event), ego=ego_rec, agents=agents,
-                    sizes=sizes, classes=classes, lights=rec_l, attempts=attempt, route=vehicles[0].path, current=current)
+                    sizes=sizes, classes=classes, lights=rec_l, attempts=attempt, route=vehicles[0].path,
+                    traffic=draft.traffic, current=current)
+
+
+def agent_records(rec_v: np.ndarray, rec_w: np.ndarray) -> np.ndarray:
+    """(A, records, 4) of a scene's agents (its vehicles but the ego, then its walkers) from the
+    records of traffic.simulate."""
+    return np.concatenate([rec_v[:, 1:], rec_w], axis=1).transpose(1, 0, 2)
 
 
 def _expert_is_valid(road: RoadMap, ego: np.ndarray, agents: np.ndarray, sizes: np.ndarray, current: int) -> bool:

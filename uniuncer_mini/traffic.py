@@ -129,10 +129,12 @@ class _Layout:
 
 
 def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int = N_RECORDS,
-             t_start: float = T_START) -> list[tuple]:
+             t_start: float = T_START, ego_scripts: list | None = None) -> list[tuple]:
     """Run the world of each scene, all scenes in one batch (they never interact), from t_start for
     n_records records. For each scene: records (n_records, V, 4) = (x, y, yaw, v) of its vehicles,
-    (n_records, W, 4) of its walkers, and its light states (n_records, G)."""
+    (n_records, W, 4) of its walkers, and its light states (n_records, G). ego_scripts: per scene
+    None or (n_records, 4) x, y, yaw, v the ego is put at in each record (NaN rows: it drives
+    itself there); the other vehicles react to it as to any vehicle."""
     lay = _Layout(traffics)
     vehicles = [v for tr in traffics for v in tr.vehicles]
     walkers = [w for tr in traffics for w in tr.walkers]
@@ -187,8 +189,15 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int
               for tr in traffics]
     light = np.concatenate([_vehicle_lights(tr, st) for tr, st in zip(traffics, states)], 1)  # (steps, N)
     red, yellow = light == 2, light == 1
+    script = np.full((n_steps + 1, N, 4), np.nan)
+    for e, ego_script in zip(ego, ego_scripts or []):
+        if ego_script is not None:
+            script[::RECORD_EVERY, e] = ego_script
     rec_v = np.zeros((n_records, N, 4))
     for step, t in enumerate(times.tolist()):
+        put = np.flatnonzero(np.isfinite(script[step, :, 0]))
+        if len(put):
+            xy[put], yaw[put], v[put] = script[step, put, :2], script[step, put, 2], script[step, put, 3]
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY
             rec_v[k, :, 0], rec_v[k, :, 1], rec_v[k, :, 2], rec_v[k, :, 3] = xy[:, 0], xy[:, 1], yaw, v
