@@ -41,7 +41,8 @@ def test_the_scoring_scene_replays_the_world_records_on_the_scorer_grid(groups):
     records = f.agents[:, CURRENT:]
     assert scene.agent_boxes.shape == (len(f.agents), navhard.STEPS, 5)
     for k in range(navhard.FUTURE + 1):   # every 5th step is a record
-        np.testing.assert_allclose(scene.agent_boxes[:, 5 * k, :2], to_frame(records[:, k, :2], origin, yaw0), atol=1e-9)
+        expected = to_frame(records[:, k, :2], origin, yaw0)
+        np.testing.assert_allclose(scene.agent_boxes[:, 5 * k, :2], expected, atol=1e-9)
     between = 0.6 * records[:, 0, :2] + 0.4 * records[:, 1, :2]      # 0.2 s: two fifths of the way
     np.testing.assert_allclose(scene.agent_boxes[:, 2, :2], to_frame(between, origin, yaw0), atol=1e-9)
     np.testing.assert_allclose(scene.agent_boxes[:, 0, 2:4], f.sizes)
@@ -76,7 +77,7 @@ def test_an_ego_scripted_where_it_was_changes_nothing_and_traffic_reacts_to_an_e
         np.testing.assert_array_equal(again[0][:, 0], raw.ego)
         np.testing.assert_array_equal(agent_records(again[0], again[1]), raw.agents)
         stop = navhard.track_plan(np.zeros((8, 2)), float(raw.ego[raw.current, 3]))
-        reacted = navhard.react(raw, 0, stop)
+        reacted = navhard.react(raw, raw.current, stop)
         original = navhard.frame(raw, 0)
         np.testing.assert_array_equal(reacted.agents[:, :CURRENT + 1], original.agents[:, :CURRENT + 1])  # the past
         walkers = raw.classes >= 3
@@ -91,20 +92,12 @@ def test_the_expert_scores_above_standing_still_and_rarely_fails_a_multiplier(gr
     for raw in groups:
         f = navhard.frame(raw, 0)
         sample = observe(f, WorldConfig(), np.random.default_rng(0), False)
-        sub, states = navhard.score_plan(sample["ego_future"][:, :2], raw, 0)
+        sub, states = navhard.score_plan(sample["ego_future"][:, :2], raw, raw.current)
         expert.append(sub)
         route = navhard.scoring_scene(f).route
-        still.append(navhard.score_plan(np.zeros((8, 2)), raw, 0, ego_progress(states, route))[0])
+        still.append(navhard.score_plan(np.zeros((8, 2)), raw, raw.current, ego_progress(states, route))[0])
     expert, still = ({m: np.array([s[m] for s in rows]) for m in rows[0]} for rows in (expert, still))
     assert np.all(expert["EP"] == 1)           # its own progress is the best
     assert expert["NC"].mean() >= 0.9 and expert["DAC"].mean() >= 0.9
     assert epdms(expert).mean() > epdms(still).mean() and still["EP"].mean() < 0.8
 
-
-def test_cli_scores_the_reference_plans_and_refuses_bad_arguments(capsys):
-    assert navhard.main(["--groups", "2"]) == 0
-    out = capsys.readouterr().out
-    assert "| expert |" in out and "| constant velocity |" in out and "EPDMS" in out
-    with pytest.raises(SystemExit) as exit_info:
-        navhard.main(["--groups", "0"])
-    assert exit_info.value.code == 2 and "--groups" in capsys.readouterr().err

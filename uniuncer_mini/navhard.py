@@ -43,13 +43,17 @@ def build_groups(cfg: WorldConfig, seed: int, groups) -> list[RawScene]:
     return build_scenes(cfg, rngs, "stage1", history=HISTORY, future=FUTURE)
 
 
-def frame(raw: RawScene, half: int) -> RawScene:
-    """The frame at t = 0 (half 0) or 0.5 s earlier (half 1) as a scene of its own: CURRENT + 1
-    records of history up to it, FUTURE after it."""
-    start = raw.current - half - CURRENT
-    part = slice(start, start + CURRENT + 1 + FUTURE)
-    return dataclasses.replace(raw, ego=raw.ego[part], agents=raw.agents[:, part], lights=raw.lights[part],
+def frame_at(run: RawScene, now: int) -> RawScene:
+    """Record `now` of a world run as a scene of its own: CURRENT + 1 records of history up to it,
+    FUTURE after it."""
+    part = slice(now - CURRENT, now + 1 + FUTURE)
+    return dataclasses.replace(run, ego=run.ego[part], agents=run.agents[:, part], lights=run.lights[part],
                                current=CURRENT)
+
+
+def frame(group: RawScene, half: int) -> RawScene:
+    """A group's frame at t = 0 (half 0) or 0.5 s earlier (half 1)."""
+    return frame_at(group, group.current - half)
 
 
 def _replay(records: np.ndarray) -> np.ndarray:
@@ -125,74 +129,45 @@ def track_plan(plan: np.ndarray, speed: float) -> np.ndarray:
     return simulate(PLAN_TIMES, rear, np.array([-REAR_AXLE_TO_CENTRE, 0.0, 0.0, speed, 0.0, 0.0]))
 
 
-def react(group: RawScene, half: int, states: np.ndarray) -> RawScene:
-    """The frame `half` of a group (`frame`) with its world run again, the ego at the tracked states
-    (STEPS, 6) (rear axle, in that frame's ego frame) at every record after the frame's t = 0."""
-    now = group.current - half
-    origin, yaw0 = group.ego[now, :2], group.ego[now, 2]
-    at = states[::round(RECORD_DT / DT)][1:]                                    # the FUTURE records
-    centre = at[:, [X, Y]] + REAR_AXLE_TO_CENTRE * np.stack([np.cos(at[:, HEADING]), np.sin(at[:, HEADING])], 1)
-    script = np.full((len(group.ego), 4), np.nan)
-    rows = now + 1 + np.arange(FUTURE)   # within the run for both halves: it records FUTURE after t = 0
-    script[rows, :2] = from_frame(centre, origin, yaw0)
-    script[rows, 2], script[rows, 3] = at[:, HEADING] + yaw0, at[:, SPEED]
-    rec_v, rec_w, rec_l = run_traffic([group.traffic], n_records=len(group.ego), t_start=-group.current * RECORD_DT,
+def centre_poses(states: np.ndarray) -> np.ndarray:
+    """(T, 3) x, y, heading of the ego's centre from rear-axle states (T, 6)."""
+    heading = states[:, HEADING]
+    return np.stack([states[:, X] + REAR_AXLE_TO_CENTRE * np.cos(heading),
+                     states[:, Y] + REAR_AXLE_TO_CENTRE * np.sin(heading), heading], 1)
+
+
+def drive(run: RawScene, now: int, states: np.ndarray, records: int | None = None) -> RawScene:
+    """The world run again, the ego put at the tracked states (STEPS, 6) (rear axle, in the ego frame
+    of record `now`) in the FUTURE records after `now`, where the run put it before as before, and
+    driving itself elsewhere; `records` (default the run's) long. The other vehicles react to it."""
+    records = len(run.ego) if records is None else records
+    origin, yaw0 = run.ego[now, :2], run.ego[now, 2]
+    at = centre_poses(states[::round(RECORD_DT / DT)][1:])                     # the FUTURE records
+    script = np.full((records, 4), np.nan)
+    if run.ego_script is not None:
+        script[:len(run.ego_script)] = run.ego_script[:records]
+    rows = now + 1 + np.arange(FUTURE)
+    script[rows, :2] = from_frame(at[:, :2], origin, yaw0)
+    script[rows, 2], script[rows, 3] = at[:, 2] + yaw0, states[::round(RECORD_DT / DT)][1:, SPEED]
+    rec_v, rec_w, rec_l = run_traffic([run.traffic], n_records=records, t_start=-run.current * RECORD_DT,
                                       ego_scripts=[script])[0]
-    return frame(dataclasses.replace(group, ego=rec_v[:, 0], agents=agent_records(rec_v, rec_w), lights=rec_l), half)
+    return dataclasses.replace(run, ego=rec_v[:, 0], agents=agent_records(rec_v, rec_w), lights=rec_l,
+                               ego_script=script)
 
 
-def score_plan(plan: np.ndarray, group: RawScene, half: int, best_progress: float | None = None,
+def react(run: RawScene, now: int, states: np.ndarray) -> RawScene:
+    """Record `now` of a run as a scene (`frame_at`), its agents reacting to the tracked plan."""
+    return frame_at(drive(run, now, states), now)
+
+
+def score_plan(plan: np.ndarray, run: RawScene, now: int, best_progress: float | None = None,
                previous: np.ndarray | None = None, reactive: bool = True) -> tuple[dict, np.ndarray]:
-    """(the nine sub-metrics, the tracked states) of an 8-pose plan (8, 2) in the ego frame of a
-    group's frame `half`, its agents reacting to the tracked plan (or, reactive=False, replaying
-    the world's run); best_progress and previous (the tracked states of the plan 0.5 s earlier)
-    as scorer.sub_metrics."""
-    scene = frame(group, half)
+    """(the nine sub-metrics, the tracked states) of an 8-pose plan (8, 2) in the ego frame of
+    record `now` of a world run (a group's half h: now = group.current - h), its agents reacting
+    to the tracked plan (or, reactive=False, replaying the run); best_progress and previous (the
+    tracked states of the plan 0.5 s earlier) as scorer.sub_metrics."""
+    scene = frame_at(run, now)
     states = track_plan(plan, float(scene.ego[CURRENT, 3]))
-    scoring = scoring_scene(react(group, half, states) if reactive else scene)
+    scoring = scoring_scene(react(run, now, states) if reactive else scene)
     return sub_metrics(states, scoring, best_progress, previous=previous), states
 
-
-def reference_plans(scene: RawScene, sample: dict) -> dict:
-    """Plans that need no training, (8, 2) in the frame's ego frame: the expert's own future,
-    standing still, and constant velocity straight ahead at the ego's speed."""
-    speed = float(scene.ego[CURRENT, 3])
-    return {"expert": sample["ego_future"][:, :2], "standing still": np.zeros((FUTURE, 2)),
-            "constant velocity": np.stack([speed * PLAN_TIMES[1:], np.zeros(FUTURE)], 1)}
-
-
-def main(argv=None) -> int:
-    """python -m uniuncer_mini.navhard --groups 60: the stage-1 sub-metrics and EPDMS (%) of the
-    reference plans over both halves of the groups, agents reacting; EP against the expert's progress."""
-    import argparse
-    from tqdm import tqdm
-    from .epdms import SUB_METRICS, epdms
-    from .observe import observe
-    from .scorer import ego_progress
-    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.navhard", description=main.__doc__)
-    parser.add_argument("--groups", type=int, default=60, help="groups (two frames each), default 60")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    if args.groups < 1:
-        parser.error(f"--groups must be >= 1, got {args.groups}")
-    cfg = WorldConfig()
-    rows: dict = {}
-    for g, group in enumerate(tqdm(build_groups(cfg, args.seed, range(args.groups)), desc="groups", unit="group")):
-        for half in (0, 1):
-            scene = frame(group, half)
-            plans = reference_plans(scene, observe(scene, cfg, np.random.default_rng([args.seed, g, half]), False))
-            sub, states = score_plan(plans.pop("expert"), group, half)
-            best = ego_progress(states, scoring_scene(scene).route)
-            rows.setdefault("expert", []).append(sub)
-            for name, plan in plans.items():
-                rows.setdefault(name, []).append(score_plan(plan, group, half, best)[0])
-    print("| plan | " + " | ".join(SUB_METRICS) + " | EPDMS |\n|:--|" + "--|" * (len(SUB_METRICS) + 1))
-    for name, subs in rows.items():
-        table = {m: np.array([s[m] for s in subs]) for m in SUB_METRICS}
-        print(f"| {name} | " + " | ".join(f"{100 * table[m].mean():.1f}" for m in SUB_METRICS)
-              + f" | {100 * epdms(table).mean():.1f} |")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -35,6 +35,7 @@ class RawScene:
     route: np.ndarray        # (P, 2) the expert's path (its route's centre lines, any lane change), world frame
     traffic: Traffic         # what was simulated (traffic.simulate runs it again, e.g. with the ego scripted)
     current: int = CURRENT   # index of the frame at t = 0 (more history records: a longer timeline)
+    ego_script: np.ndarray | None = None  # (records, 4) where the ego was put (NaN: it drove itself), if anywhere
 
 
 def _route(road: RoadMap, lane: int, rng, depth: int = 4) -> list[int]:

@@ -142,7 +142,8 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int
     rows = np.arange(N)
     # only the stretch of each path a vehicle can reach in the simulated time (plus look-ahead) matters
     first = np.array([max(0, int(v.s / PATH_STEP) - 5) for v in vehicles])
-    cut = [v.path[f:f + PATH_KEEP] for v, f in zip(vehicles, first)]
+    keep = PATH_KEEP + int(np.ceil(max(0, n_records - N_RECORDS) * DT * 15.0))  # a longer run reaches further
+    cut = [v.path[f:f + keep] for v, f in zip(vehicles, first)]
     lengths = np.array([len(c) for c in cut])
     P = np.maximum.reduceat(lengths, lay.veh_start)[lay.scene_of_vehicle]  # each scene's longest stretch
     paths = np.stack([np.concatenate([c, np.repeat(c[-1:], lengths.max() - len(c), 0)]) for c in cut])

@@ -1,0 +1,158 @@
+"""The two-stage pseudo-closed-loop evaluation of a planner (REFERENCE.md section 5, a Navhard
+analogue) on the groups of `navhard`, and its table:
+
+    python -m uniuncer_mini.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
+
+Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
+sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
+human filter (the recomputed variant: a sub-metric the expert's own plan fails counts as passed,
+the score recomputed) applies here only. EP is against the expert's progress; EC compares the plan
+at t with the companion's plan (0.5 s earlier), and is 1 where there is no earlier plan.
+Stage 2: candidates prepared in advance, independent of the planner: for each half, the world runs
+on for 4 s under CANDIDATE_SPEEDS x CANDIDATE_OFFSETS variations of the expert's plan (tracked,
+agents reacting), and a candidate is the frame that run reaches 4 s later, rendered by the hard
+(stage2) sensor. The planner plans again there; each candidate's score weighs by the distance from
+the planner's planned stage-1 endpoint to the candidate's start (epdms.aggregate).
+per_scene arrays follow issue 10's contract: sub_NC ... sub_EC, stage, group, half, distance.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from .config import WorldConfig
+from .epdms import SUB_METRICS, aggregate, human_filter
+from .geometry import to_frame
+from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, score_plan, \
+    scoring_scene, track_plan
+from .observe import observe
+from .scenario import RawScene
+from .scorer import ego_progress
+
+CANDIDATE_SPEEDS = (0.8, 1.0, 1.2)       # the expert's pace, scaled
+CANDIDATE_OFFSETS = (-1.0, 0.0, 1.0)     # m to the left of the expert's path, reached linearly by 4 s
+Planner = Callable[[dict], np.ndarray]   # an observed sample (world arrays of one scene) -> plan (8, 2)
+
+
+@dataclass
+class Candidate:
+    run: RawScene          # the world run the candidate plan drove
+    now: int               # the run's record where the candidate starts (4 s after its stage-1 frame)
+    start: np.ndarray      # (2,) the ego's centre there, in the stage-1 frame's ego frame (m)
+
+
+def expert_plan(run: RawScene, now: int) -> np.ndarray:
+    """(8, 2) the run's ego over the FUTURE records after `now`, in the ego frame there."""
+    return to_frame(run.ego[now + 1:now + 1 + FUTURE, :2], run.ego[now, :2], run.ego[now, 2])
+
+
+def varied_plans(plan: np.ndarray) -> list[np.ndarray]:
+    """The expert's plan (8, 2) at each pace of CANDIDATE_SPEEDS (past its end: on at its last
+    velocity) and each lateral offset of CANDIDATE_OFFSETS (across its heading)."""
+    poses = plan_poses(plan)
+    velocity = (poses[-1, :2] - poses[-2, :2]) / (PLAN_TIMES[-1] - PLAN_TIMES[-2])
+    out = []
+    for speed in CANDIDATE_SPEEDS:
+        t = speed * PLAN_TIMES[1:]
+        xy = np.stack([np.interp(t, PLAN_TIMES, poses[:, k]) for k in (0, 1)], 1)
+        xy += np.maximum(t - PLAN_TIMES[-1], 0)[:, None] * velocity
+        heading = np.interp(t, PLAN_TIMES, np.unwrap(poses[:, 2]))
+        normal = np.stack([-np.sin(heading), np.cos(heading)], 1)
+        out += [xy + offset * (PLAN_TIMES[1:] / PLAN_TIMES[-1])[:, None] * normal for offset in CANDIDATE_OFFSETS]
+    return out
+
+
+def candidates(group: RawScene, half: int) -> list[Candidate]:
+    """The stage-2 candidates of a group's half."""
+    now = group.current - half
+    speed = float(group.ego[now, 3])
+    out = []
+    for plan in varied_plans(expert_plan(group, now)):
+        states = track_plan(plan, speed)
+        run = drive(group, now, states, records=now + 2 * FUTURE + 1)
+        out.append(Candidate(run, now + FUTURE, centre_poses(states[-1:])[0, :2]))
+    return out
+
+
+def _score(planner: Planner, run: RawScene, now: int, cfg: WorldConfig, rng, stage2: bool, previous=None):
+    """(planner's sub-metrics, its plan, its tracked states, the expert's sub-metrics) at record `now`."""
+    scene = frame_at(run, now)
+    plan = np.asarray(planner(observe(scene, cfg, rng, stage2)), float)
+    expert, expert_states = score_plan(expert_plan(run, now), run, now)
+    best = ego_progress(expert_states, scoring_scene(scene).route)
+    sub, states = score_plan(plan, run, now, best, previous)
+    return sub, plan, states, expert
+
+
+def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: int = 0,
+             progress: bool = True) -> tuple[dict, dict]:
+    """(metrics in %, per-scene arrays) of a planner over the groups (epdms.aggregate)."""
+    rows = {k: [] for k in ("stage", "group", "half", "distance", *[f"sub_{m}" for m in SUB_METRICS])}
+
+    def add(stage, g, half, distance, sub):
+        for k, v in (("stage", stage), ("group", g), ("half", half), ("distance", distance)):
+            rows[k].append(v)
+        for m in SUB_METRICS:
+            rows[f"sub_{m}"].append(sub[m])
+    for g, group in enumerate(tqdm(groups, desc="two-stage", unit="group", disable=not progress)):
+        previous = None
+        for half in (1, 0):   # the companion first: its plan is the one 0.5 s before the frame at t
+            rng = np.random.default_rng([seed, g, half])
+            sub, plan, states, expert = _score(planner, group, group.current - half, cfg, rng, False, previous)
+            filtered, _ = human_filter({m: np.array([sub[m]]) for m in SUB_METRICS},
+                                       {m: np.array([expert[m]]) for m in SUB_METRICS})
+            add(1, g, half, np.nan, {m: float(filtered[m][0]) for m in SUB_METRICS})
+            previous = states
+            for c in candidates(group, half):
+                sub2 = _score(planner, c.run, c.now, cfg, rng, True)[0]
+                add(2, g, half, float(np.linalg.norm(plan[-1] - c.start)), sub2)
+    per_scene = {k: np.array(v) for k, v in rows.items()}
+    return aggregate(per_scene), per_scene
+
+
+def reference_planners() -> dict[str, Planner]:
+    """Planners that need no training: the expert's own future (an upper bound: it reads the
+    future), constant velocity straight ahead at the ego's speed, standing still."""
+    def constant_velocity(sample):
+        speed = float(np.hypot(*sample["ego_status"][-1, 4:6]))
+        return np.stack([speed * PLAN_TIMES[1:], np.zeros(FUTURE)], 1)
+    return {"expert": lambda sample: sample["ego_future"][:, :2], "constant velocity": constant_velocity,
+            "standing still": lambda sample: np.zeros((FUTURE, 2))}
+
+
+def table(results: dict[str, dict]) -> str:
+    """Markdown in the layout of the paper's Tab. 2: per planner a stage-1 and a stage-2 line of
+    the nine sub-metrics and the stage EPDMS, and the final EPDMS."""
+    lines = ["| planner | stage | " + " | ".join(SUB_METRICS) + " | EPDMS (stage) | EPDMS |",
+             "|:--|--|" + "--|" * (len(SUB_METRICS) + 2)]
+    for name, m in results.items():
+        for stage in (1, 2):
+            cells = " | ".join(f"{m[f'stage{stage}_{s}']:.1f}" for s in SUB_METRICS)
+            final = f"{m['epdms']:.1f}" if stage == 1 else ""
+            label = name if stage == 1 else ""
+            lines.append(f"| {label} | {stage} | {cells} | {m[f'epdms_stage{stage}']:.1f} | {final} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.two_stage", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--groups", type=int, default=20,
+                        help="groups of a stage-1 frame and its companion (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="world seed of the groups (default 0)")
+    args = parser.parse_args(argv)
+    if args.groups < 1:
+        parser.error(f"--groups must be >= 1, got {args.groups}")
+    cfg = WorldConfig()
+    groups = build_groups(cfg, args.seed, range(args.groups))
+    results = {name: evaluate(planner, groups, cfg, args.seed)[0] for name, planner in reference_planners().items()}
+    print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
