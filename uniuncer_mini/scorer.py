@@ -171,25 +171,25 @@ def ego_progress_ratio(progress: float, best_progress: float) -> float:
 
 
 def time_to_collision_within_bound(states, scene, agents, hit, straddling, in_intersection) -> float:
-    """TTC; an agent the ego has already touched (hit (A, T)) is NC's business, not TTC's."""
+    """TTC; an agent the ego has already touched (hit (A, T)) is NC's business, not TTC's. Every
+    step and projection at once: (step t, projection k) counts where the ego moves and t + k is
+    within the trajectory."""
     T = len(states)
     touched = np.cumsum(hit, axis=1) > 0                                         # (A, T)
-    for t in range(T):
-        if states[t, SPEED] <= STOPPED_SPEED:
-            continue
-        heading = np.array([np.cos(states[t, HEADING]), np.sin(states[t, HEADING])])
-        lenient = straddling[t] or in_intersection[t]
-        for k in TTC_STEPS:
-            if t + k >= T:
-                break
-            projected = states[t].copy()
-            projected[[X, Y]] += heading * states[t, SPEED] * k * DT
-            ego = ego_corners(projected[None])[0]
-            ahead = (scene.agent_boxes[:, t + k, :2] - ego.mean(0)) @ heading    # agent centre, along the heading
-            counted = ahead > (-EGO_LENGTH / 2 if lenient else 0.0)              # not behind / ahead
-            if (polygons_overlap(ego[None], agents[:, t + k]) & counted & ~touched[:, t]).any():
-                return 0.0
-    return 1.0
+    steps, ks = np.meshgrid(np.arange(T), np.array(TTC_STEPS), indexing="ij")    # (T, K)
+    valid = (steps + ks < T) & (states[:, SPEED] > STOPPED_SPEED)[:, None]
+    t, k = steps[valid], ks[valid]                                               # (P,) pairs
+    if not len(t):
+        return 1.0
+    heading = np.stack([np.cos(states[t, HEADING]), np.sin(states[t, HEADING])], 1)
+    projected = states[t].copy()
+    projected[:, [X, Y]] += heading * (states[t, SPEED] * k * DT)[:, None]
+    ego = ego_corners(projected)                                                 # (P, 4, 2)
+    ahead = ((scene.agent_boxes[:, t + k, :2] - ego.mean(1)) * heading).sum(-1)  # (A, P) along the heading
+    lenient = (straddling | in_intersection)[t]
+    counted = ahead > np.where(lenient, -EGO_LENGTH / 2, 0.0)                    # not behind / ahead
+    overlap = polygons_overlap(ego[None], agents[:, t + k])                      # (A, P)
+    return 0.0 if (overlap & counted & ~touched[:, t]).any() else 1.0
 
 
 def lane_keeping(states: np.ndarray, scene: ScoringScene, in_intersection: np.ndarray) -> float:

@@ -39,10 +39,26 @@ Planner = Callable[[dict], np.ndarray]   # an observed sample (world arrays of o
 
 
 @dataclass
+class Reference:
+    """What a scene's score needs that no planner changes: the expert's own sub-metrics there (the
+    human filter) and its progress (the EP reference)."""
+    expert: dict
+    best_progress: float
+
+
+@dataclass
 class Candidate:
     run: RawScene          # the world run the candidate plan drove
     now: int               # the run's record where the candidate starts (4 s after its stage-1 frame)
     start: np.ndarray      # (2,) the ego's centre there, in the stage-1 frame's ego frame (m)
+    reference: Reference   # of the candidate's scene
+
+
+@dataclass
+class PreparedHalf:
+    """A group's half, prepared in advance for every planner: its reference and its candidates."""
+    reference: Reference
+    candidates: list[Candidate]
 
 
 def expert_plan(run: RawScene, now: int) -> np.ndarray:
@@ -66,6 +82,12 @@ def varied_plans(plan: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+def reference(run: RawScene, now: int) -> Reference:
+    """The expert's sub-metrics and progress at record `now` of a run."""
+    sub, states = score_plan(expert_plan(run, now), run, now)
+    return Reference(sub, ego_progress(states, scoring_scene(frame_at(run, now)).route))
+
+
 def candidates(group: RawScene, half: int) -> list[Candidate]:
     """The stage-2 candidates of a group's half."""
     now = group.current - half
@@ -74,23 +96,30 @@ def candidates(group: RawScene, half: int) -> list[Candidate]:
     for plan in varied_plans(expert_plan(group, now)):
         states = track_plan(plan, speed)
         run = drive(group, now, states, records=now + 2 * FUTURE + 1)
-        out.append(Candidate(run, now + FUTURE, centre_poses(states[-1:])[0, :2]))
+        out.append(Candidate(run, now + FUTURE, centre_poses(states[-1:])[0, :2], reference(run, now + FUTURE)))
     return out
 
 
-def _score(planner: Planner, run: RawScene, now: int, cfg: WorldConfig, rng, stage2: bool, previous=None):
-    """(planner's sub-metrics, its plan, its tracked states, the expert's sub-metrics) at record `now`."""
-    scene = frame_at(run, now)
-    plan = np.asarray(planner(observe(scene, cfg, rng, stage2)), float)
-    expert, expert_states = score_plan(expert_plan(run, now), run, now)
-    best = ego_progress(expert_states, scoring_scene(scene).route)
-    sub, states = score_plan(plan, run, now, best, previous)
-    return sub, plan, states, expert
+def prepare(groups: list[RawScene], progress: bool = True) -> list[dict[int, PreparedHalf]]:
+    """Per group, half -> its reference and candidates: the planner-independent part of the
+    evaluation, made once for all the planners scored on these groups."""
+    return [{half: PreparedHalf(reference(g, g.current - half), candidates(g, half)) for half in (0, 1)}
+            for g in tqdm(groups, desc="stage-2 candidates", unit="group", disable=not progress)]
 
 
-def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: int = 0,
-             progress: bool = True) -> tuple[dict, dict]:
-    """(metrics in %, per-scene arrays) of a planner over the groups (epdms.aggregate)."""
+def _plan_and_score(planner: Planner, run: RawScene, now: int, ref: Reference, cfg: WorldConfig, rng, stage2: bool,
+                    previous=None):
+    """(the planner's sub-metrics, its plan, its tracked states) at record `now` of a run."""
+    plan = np.asarray(planner(observe(frame_at(run, now), cfg, rng, stage2)), float)
+    sub, states = score_plan(plan, run, now, ref.best_progress, previous)
+    return sub, states, plan
+
+
+def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: int = 0, progress: bool = True,
+             prepared: list | None = None) -> tuple[dict, dict]:
+    """(metrics in %, per-scene arrays) of a planner over the groups (epdms.aggregate); prepared:
+    `prepare(groups)`, made here when not given."""
+    prepared = prepare(groups, progress) if prepared is None else prepared
     rows = {k: [] for k in ("stage", "group", "half", "distance", *[f"sub_{m}" for m in SUB_METRICS])}
 
     def add(stage, g, half, distance, sub):
@@ -102,13 +131,15 @@ def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: i
         previous = None
         for half in (1, 0):   # the companion first: its plan is the one 0.5 s before the frame at t
             rng = np.random.default_rng([seed, g, half])
-            sub, plan, states, expert = _score(planner, group, group.current - half, cfg, rng, False, previous)
+            ready = prepared[g][half]
+            sub, states, plan = _plan_and_score(planner, group, group.current - half, ready.reference, cfg, rng, False,
+                                                previous)
             filtered, _ = human_filter({m: np.array([sub[m]]) for m in SUB_METRICS},
-                                       {m: np.array([expert[m]]) for m in SUB_METRICS})
+                                       {m: np.array([ready.reference.expert[m]]) for m in SUB_METRICS})
             add(1, g, half, np.nan, {m: float(filtered[m][0]) for m in SUB_METRICS})
             previous = states
-            for c in candidates(group, half):
-                sub2 = _score(planner, c.run, c.now, cfg, rng, True)[0]
+            for c in ready.candidates:
+                sub2 = _plan_and_score(planner, c.run, c.now, c.reference, cfg, rng, True)[0]
                 add(2, g, half, float(np.linalg.norm(plan[-1] - c.start)), sub2)
     per_scene = {k: np.array(v) for k, v in rows.items()}
     return aggregate(per_scene), per_scene
@@ -149,7 +180,9 @@ def main(argv=None) -> int:
         parser.error(f"--groups must be >= 1, got {args.groups}")
     cfg = WorldConfig()
     groups = build_groups(cfg, args.seed, range(args.groups))
-    results = {name: evaluate(planner, groups, cfg, args.seed)[0] for name, planner in reference_planners().items()}
+    prepared = prepare(groups)
+    results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared)[0]
+               for name, planner in reference_planners().items()}
     print(table(results))
     return 0
 
