@@ -10,7 +10,8 @@ VARIANT is a "+"-joined list of what the truth replaces ("decoded": nothing, the
   classes   matched queries get their true class with probability 1, unmatched ones "no object"
             (precision 1; recall: every true element that found a query)
   velocity  matched agents get their true velocity
-  vertices  matched map elements and agents get their true vertices
+  vertices  matched map elements and agents get their true vertices (map_vertices, agent_vertices:
+            of one branch only)
 Writes results/reference/probe_perception/<run>_deficit_<variant>/ (metrics.json, per_scene.npz)."""
 import sys, time
 from pathlib import Path
@@ -23,7 +24,7 @@ from uniuncer_mini.planner import AGENT_CLASSES, MAP_CLASSES, one_hot_prob
 from uniuncer_mini.train import train
 from uniuncer_mini.files import write_json
 
-PARTS = ("classes", "velocity", "vertices")
+PARTS = ("classes", "velocity", "vertices", "map_vertices", "agent_vertices")
 run, variant = Path(sys.argv[1]), sys.argv[2]
 parts = [] if variant == "decoded" else variant.split("+")
 if any(p not in PARTS for p in parts):
@@ -35,13 +36,13 @@ torch.manual_seed(cfg.seed + 100)
 model.planner = make_planner(model.cfg, model.planner.anchors, temporal=False)
 
 
-def with_truth(p: dict, matches, true_class, true_vertices, n_classes, vertex_key, prob_key, batch_velocity=None):
+def with_truth(p: dict, matches, true_class, true_vertices, n_classes, vertex_key, prob_key, branch, batch_velocity=None):
     b, q, g, (vertices,) = gather_matched(matches, true_vertices)
     if "classes" in parts:
         prob = one_hot_prob(torch.full(p[prob_key].shape[:2], -1), n_classes)
         prob[b, q] = one_hot_prob(true_class[b, g][:, None], n_classes)[:, 0]
         p[prob_key] = prob
-    if "vertices" in parts:
+    if "vertices" in parts or f"{branch}_vertices" in parts:
         p[vertex_key] = p[vertex_key].clone()
         p[vertex_key][b, q] = vertices.to(p[vertex_key])
     if batch_velocity is not None and "velocity" in parts:
@@ -55,9 +56,9 @@ def planner_inputs(batch, out=None):
     if "map_matches" not in out:
         model._match(out, batch)
     p = {k: v for k, v in model.perception(out, batch).items() if k not in ("map_query", "agent_query")}
-    with_truth(p, out["map_matches"], batch["map_class"], batch["map_points"], MAP_CLASSES, "map_points", "map_prob")
+    with_truth(p, out["map_matches"], batch["map_class"], batch["map_points"], MAP_CLASSES, "map_points", "map_prob", "map")
     with_truth(p, out["agent_matches"], batch["agent_class"], batch["agent_vertices"], AGENT_CLASSES,
-               "agent_vertices", "agent_prob", batch["agent_velocity"])
+               "agent_vertices", "agent_prob", "agent", batch["agent_velocity"])
     return {"perception": p, "ego_status": batch["ego_status"], "temporal": None}
 
 
