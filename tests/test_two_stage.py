@@ -51,6 +51,13 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
     assert {"epdms", "epdms_stage1", "epdms_stage2", "stage1_NC", "stage2_EC"} <= set(metrics)
     assert 0 <= metrics["epdms"] <= 100
     assert "| expert | 1 |" in two_stage.table({"expert": metrics})
+    # the columns variant: the same filtered columns, the stage-1 score of the unfiltered sub-metrics
+    columns, per_scene_c = two_stage.evaluate(two_stage.reference_planners()["expert"], [group], WorldConfig(),
+                                              progress=False, filter_variant="columns")
+    for m in SUB_METRICS:
+        np.testing.assert_array_equal(per_scene_c[f"sub_{m}"], per_scene[f"sub_{m}"])
+    assert columns["epdms_stage1"] <= metrics["epdms_stage1"]
+    np.testing.assert_array_equal(per_scene_c["score"][stage == 2], per_scene["score"][stage == 2])
 
 
 def test_cli_refuses_bad_arguments(capsys):

@@ -50,13 +50,14 @@ def stage2_weights(distance: np.ndarray) -> np.ndarray:
 
 def aggregate(per_scene: dict) -> dict:
     """Metrics (in %) of a two-stage run from its per-scene arrays (the contract of per_scene.npz):
-    sub_<metric> (filtered), stage (1, 2), group, half (0, 1), distance (NaN for stage 1).
+    sub_<metric> (filtered), stage (1, 2), group, half (0, 1), distance (NaN for stage 1), and
+    optionally score (each scene's EPDMS: human_filter's "columns" variant; default: from sub).
     epdms: mean over groups of the group score; epdms_stage1: mean stage-1 score;
     epdms_stage2 and stage2_<metric>: kernel-weighted within each half, averaged over halves;
     stage1_<metric>: means over the stage-1 scenes."""
     stage, group, half = (np.asarray(per_scene[k]) for k in ("stage", "group", "half"))
     sub = {m: np.asarray(per_scene[f"sub_{m}"], float) for m in SUB_METRICS}
-    score = epdms(sub)
+    score = np.asarray(per_scene["score"], float) if "score" in per_scene else epdms(sub)
     first = stage == 1
     out = {"epdms_stage1": score[first].mean(), **{f"stage1_{m}": sub[m][first].mean() for m in SUB_METRICS}}
     halves, group_scores = [], {}

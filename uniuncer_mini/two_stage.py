@@ -5,15 +5,17 @@ analogue) on the groups of `navhard`, and its table:
 
 Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
 sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
-human filter (the recomputed variant: a sub-metric the expert's own plan fails counts as passed,
-the score recomputed) applies here only. EP is against the expert's progress; EC compares the plan
+human filter (a sub-metric the expert's own plan fails counts as passed) applies here only, in
+either devkit variant: "recomputed" (the default: the score from the filtered sub-metrics) or
+"columns" (filtered columns beside the unfiltered score). EP is against the expert's progress; EC compares the plan
 at t with the companion's plan (0.5 s earlier), and is 1 where there is no earlier plan.
 Stage 2: candidates prepared in advance, independent of the planner: for each half, the world runs
 on for 4 s under CANDIDATE_SPEEDS x CANDIDATE_OFFSETS variations of the expert's plan (tracked,
 agents reacting), and a candidate is the frame that run reaches 4 s later, rendered by the hard
 (stage2) sensor. The planner plans again there; each candidate's score weighs by the distance from
 the planner's planned stage-1 endpoint to the candidate's start (epdms.aggregate).
-per_scene arrays follow issue 10's contract: sub_NC ... sub_EC, stage, group, half, distance.
+per_scene arrays follow issue 10's contract: sub_NC ... sub_EC, stage, group, half, distance, and
+score (each scene's EPDMS under the filter's variant).
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import WorldConfig
-from .epdms import SUB_METRICS, aggregate, human_filter
+from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
 from .geometry import to_frame
 from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, score_plan, \
     scoring_scene, track_plan
@@ -116,14 +118,17 @@ def _plan_and_score(planner: Planner, run: RawScene, now: int, ref: Reference, c
 
 
 def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: int = 0, progress: bool = True,
-             prepared: list | None = None) -> tuple[dict, dict]:
+             prepared: list | None = None, filter_variant: str = "recomputed") -> tuple[dict, dict]:
     """(metrics in %, per-scene arrays) of a planner over the groups (epdms.aggregate); prepared:
-    `prepare(groups)`, made here when not given."""
+    `prepare(groups)`, made here when not given; filter_variant: the human filter's ("recomputed"
+    or "columns")."""
+    if filter_variant not in FILTER_VARIANTS:
+        raise ValueError(f"filter_variant must be one of {FILTER_VARIANTS}, got {filter_variant!r}")
     prepared = prepare(groups, progress) if prepared is None else prepared
-    rows = {k: [] for k in ("stage", "group", "half", "distance", *[f"sub_{m}" for m in SUB_METRICS])}
+    rows = {k: [] for k in ("stage", "group", "half", "distance", "score", *[f"sub_{m}" for m in SUB_METRICS])}
 
-    def add(stage, g, half, distance, sub):
-        for k, v in (("stage", stage), ("group", g), ("half", half), ("distance", distance)):
+    def add(stage, g, half, distance, sub, score):
+        for k, v in (("stage", stage), ("group", g), ("half", half), ("distance", distance), ("score", score)):
             rows[k].append(v)
         for m in SUB_METRICS:
             rows[f"sub_{m}"].append(sub[m])
@@ -134,13 +139,14 @@ def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: i
             ready = prepared[g][half]
             sub, states, plan = _plan_and_score(planner, group, group.current - half, ready.reference, cfg, rng, False,
                                                 previous)
-            filtered, _ = human_filter({m: np.array([sub[m]]) for m in SUB_METRICS},
-                                       {m: np.array([ready.reference.expert[m]]) for m in SUB_METRICS})
-            add(1, g, half, np.nan, {m: float(filtered[m][0]) for m in SUB_METRICS})
+            expert = {m: np.array([ready.reference.expert[m]]) for m in SUB_METRICS}
+            filtered, score = human_filter({m: np.array([sub[m]]) for m in SUB_METRICS}, expert, filter_variant)
+            add(1, g, half, np.nan, {m: float(filtered[m][0]) for m in SUB_METRICS}, float(score[0]))
             previous = states
             for c in ready.candidates:
                 sub2 = _plan_and_score(planner, c.run, c.now, c.reference, cfg, rng, True)[0]
-                add(2, g, half, float(np.linalg.norm(plan[-1] - c.start)), sub2)
+                add(2, g, half, float(np.linalg.norm(plan[-1] - c.start)), sub2,
+                    float(epdms({m: np.array([sub2[m]]) for m in SUB_METRICS})[0]))
     per_scene = {k: np.array(v) for k, v in rows.items()}
     return aggregate(per_scene), per_scene
 
@@ -155,10 +161,12 @@ def reference_planners() -> dict[str, Planner]:
             "standing still": lambda sample: np.zeros((FUTURE, 2))}
 
 
-def table(results: dict[str, dict]) -> str:
+def table(results: dict[str, dict], filter_variant: str = "recomputed") -> str:
     """Markdown in the layout of the paper's Tab. 2: per planner a stage-1 and a stage-2 line of
-    the nine sub-metrics and the stage EPDMS, and the final EPDMS."""
-    lines = ["| planner | stage | " + " | ".join(SUB_METRICS) + " | EPDMS (stage) | EPDMS |",
+    the nine sub-metrics and the stage EPDMS, and the final EPDMS; its caption names the human
+    filter's variant."""
+    lines = [f"Human filter on stage 1: {filter_variant} variant.", "",
+             "| planner | stage | " + " | ".join(SUB_METRICS) + " | EPDMS (stage) | EPDMS |",
              "|:--|--|" + "--|" * (len(SUB_METRICS) + 2)]
     for name, m in results.items():
         for stage in (1, 2):
@@ -175,15 +183,17 @@ def main(argv=None) -> int:
     parser.add_argument("--groups", type=int, default=20,
                         help="groups of a stage-1 frame and its companion (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="world seed of the groups (default 0)")
+    parser.add_argument("--filter", choices=FILTER_VARIANTS, default="recomputed",
+                        help="the human filter's devkit variant (default recomputed)")
     args = parser.parse_args(argv)
     if args.groups < 1:
         parser.error(f"--groups must be >= 1, got {args.groups}")
     cfg = WorldConfig()
     groups = build_groups(cfg, args.seed, range(args.groups))
     prepared = prepare(groups)
-    results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared)[0]
+    results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared, filter_variant=args.filter)[0]
                for name, planner in reference_planners().items()}
-    print(table(results))
+    print(table(results, args.filter))
     return 0
 
 
