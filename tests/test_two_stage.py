@@ -60,7 +60,17 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
     np.testing.assert_array_equal(per_scene_c["score"][stage == 2], per_scene["score"][stage == 2])
 
 
-def test_cli_refuses_bad_arguments(capsys):
+def test_the_ego_status_mlp_learns_4_s_plans_from_the_benchmark_frames(group):
+    data = navhard.samples(WorldConfig(), 5, range(3))
+    assert data["ego_future"].shape == (6, 8, 3) and data["agent_future"].shape[2] == 8
+    planner = two_stage.ego_mlp_planner(WorldConfig(), 5, 6, progress=False)
+    sample = {k: v[0] for k, v in data.items()}
+    plan = planner(sample)
+    assert plan.shape == (8, 2) and np.isfinite(plan).all()
+
+
+@pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--train-groups", "1"], "--train-groups")])
+def test_cli_refuses_bad_arguments(args, flag, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        two_stage.main(["--groups", "0"])
-    assert exit_info.value.code == 2 and "--groups" in capsys.readouterr().err
+        two_stage.main(args)
+    assert exit_info.value.code == 2 and flag in capsys.readouterr().err

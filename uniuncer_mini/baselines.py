@@ -54,9 +54,9 @@ class EgoMLP(torch.nn.Module):
     command; scored by the same metric code as the model."""
     perceives = False
 
-    def __init__(self, hidden: int = 128, history: int = 4, features: int = 8):
+    def __init__(self, hidden: int = 128, history: int = 4, features: int = 8, horizon: int = N_FUT):
         super().__init__()
-        self.planner = EgoStatusPlanner(hidden, history, features)
+        self.planner = EgoStatusPlanner(hidden, history, features, horizon)
 
     @staticmethod
     def planner_inputs(batch: dict) -> dict:
@@ -78,12 +78,14 @@ class EgoMLP(torch.nn.Module):
 
 
 class EgoStatusPlanner(torch.nn.Module):
-    def __init__(self, hidden: int, history: int, features: int):
+    def __init__(self, hidden: int, history: int, features: int, horizon: int = N_FUT):
+        """horizon: waypoints at 2 Hz (6: the open-loop tables' 3 s; 8: the two-stage benchmark's 4 s)."""
         super().__init__()
+        self.horizon = horizon
         self.net = torch.nn.Sequential(torch.nn.Linear(history * features, hidden), torch.nn.ReLU(),
                                        torch.nn.Linear(hidden, hidden), torch.nn.ReLU(),
-                                       torch.nn.Linear(hidden, len(COMMANDS) * N_FUT * 2))
+                                       torch.nn.Linear(hidden, len(COMMANDS) * horizon * 2))
 
     def forward(self, ego_status: torch.Tensor) -> dict:
-        traj = self.net(ego_status.flatten(1)).unflatten(-1, (len(COMMANDS), 1, N_FUT, 2))
+        traj = self.net(ego_status.flatten(1)).unflatten(-1, (len(COMMANDS), 1, self.horizon, 2))
         return {"trajectories": traj, "mode_logits": torch.zeros(traj.shape[:3])}

@@ -22,11 +22,13 @@ import numpy as np
 
 from .config import WorldConfig
 from .geometry import from_frame, to_frame, wrap_angle
+from .observe import observe
 from .roads import LANE_WIDTH, left_normals
 from .scenario import AGENT_CLASSES, CURRENT, RawScene, agent_records, build_scenes
 from .scorer import CYCLIST, PEDESTRIAN, REAR_AXLE_TO_CENTRE, STATIC, VEHICLE, ScoringScene, sub_metrics
 from .simulation import DT, HEADING, SPEED, X, Y, simulate
 from .traffic import simulate as run_traffic
+from .world import stack
 
 HISTORY, FUTURE = CURRENT + 2, 8    # records up to t = 0 (one more than a scene: the companion's history)
 RECORD_DT = 0.5                     # s between records
@@ -54,6 +56,16 @@ def frame_at(run: RawScene, now: int) -> RawScene:
 def frame(group: RawScene, half: int) -> RawScene:
     """A group's frame at t = 0 (half 0) or 0.5 s earlier (half 1)."""
     return frame_at(group, group.current - half)
+
+
+def samples(cfg: WorldConfig, seed: int, groups) -> dict:
+    """The observed frames of groups `groups`, both halves of each (half 0, then half 1), stacked
+    like a world dataset: 8-pose ego and agent futures, the stage-1 sensor."""
+    out = []
+    for g, group in zip(groups, build_groups(cfg, seed, groups)):
+        out += [observe(frame(group, half), cfg, np.random.default_rng([seed, NAVHARD_STREAM, g, half]), False)
+                for half in (0, 1)]
+    return stack(out)
 
 
 def _replay(records: np.ndarray) -> np.ndarray:

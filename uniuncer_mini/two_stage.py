@@ -2,6 +2,7 @@
 analogue) on the groups of `navhard`, and its table:
 
     python -m uniuncer_mini.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
+    python -m uniuncer_mini.two_stage --groups 20 --train-groups 2000   # and a trained ego-status MLP
 
 Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
 sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
@@ -29,8 +30,8 @@ from tqdm import tqdm
 from .config import WorldConfig
 from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
 from .geometry import to_frame
-from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, score_plan, \
-    scoring_scene, track_plan
+from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, samples, \
+    score_plan, scoring_scene, track_plan
 from .observe import observe
 from .scenario import RawScene
 from .scorer import ego_progress
@@ -161,6 +162,30 @@ def reference_planners() -> dict[str, Planner]:
             "standing still": lambda sample: np.zeros((FUTURE, 2))}
 
 
+def ego_mlp_planner(cfg: WorldConfig, seed: int, groups: int, progress: bool = True) -> Planner:
+    """The ego-status MLP (baselines.EgoMLP) with 4 s plans, trained on both frames of `groups`
+    groups of world seed `seed` (keep it apart from the evaluation's), a tenth of them held out
+    to choose the best epoch."""
+    import torch
+    from .baselines import EgoMLP
+    from .train import BATCH_KEYS, to_batch, train
+    from .world import stack
+    data = samples(cfg, seed, range(groups))
+    n_val = max(2, len(data["raster"]) // 10)
+    torch.manual_seed(seed)
+    model = EgoMLP(horizon=FUTURE)
+    schedule = dict(epochs=30, planner_epochs=0, batch_size=64, lr=2e-3)
+    train(model, {k: v[n_val:] for k, v in data.items()}, {k: v[:n_val] for k, v in data.items()}, schedule, seed,
+          progress=progress)
+    model.eval()
+
+    def plan(sample):
+        batch = to_batch(stack([{k: sample[k] for k in BATCH_KEYS}]), slice(0, 1))  # the dataset's dtypes
+        with torch.no_grad():
+            return model.select_plan(model(batch), batch["command"])[0].numpy()
+    return plan
+
+
 def table(results: dict[str, dict], filter_variant: str = "recomputed") -> str:
     """Markdown in the layout of the paper's Tab. 2: per planner a stage-1 and a stage-2 line of
     the nine sub-metrics and the stage EPDMS, and the final EPDMS; its caption names the human
@@ -185,14 +210,21 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="world seed of the groups (default 0)")
     parser.add_argument("--filter", choices=FILTER_VARIANTS, default="recomputed",
                         help="the human filter's devkit variant (default recomputed)")
+    parser.add_argument("--train-groups", type=int, default=0,
+                        help="also train and score the ego-status MLP on this many groups of world seed SEED + 1")
     args = parser.parse_args(argv)
     if args.groups < 1:
         parser.error(f"--groups must be >= 1, got {args.groups}")
+    if args.train_groups < 0 or args.train_groups == 1:
+        parser.error(f"--train-groups must be 0 (none) or >= 2, got {args.train_groups}")
     cfg = WorldConfig()
     groups = build_groups(cfg, args.seed, range(args.groups))
     prepared = prepare(groups)
+    planners = reference_planners()
+    if args.train_groups:
+        planners["ego-status MLP"] = ego_mlp_planner(cfg, args.seed + 1, args.train_groups)
     results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared, filter_variant=args.filter)[0]
-               for name, planner in reference_planners().items()}
+               for name, planner in planners.items()}
     print(table(results, args.filter))
     return 0
 
