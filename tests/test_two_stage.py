@@ -60,13 +60,20 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
     np.testing.assert_array_equal(per_scene_c["score"][stage == 2], per_scene["score"][stage == 2])
 
 
-def test_the_ego_status_mlp_learns_4_s_plans_from_the_benchmark_frames(group):
+@pytest.mark.parametrize("kind", two_stage.TRAINED)
+def test_trained_planners_learn_4_s_plans_from_the_benchmark_frames(kind):
     data = navhard.samples(WorldConfig(), 5, range(3))
     assert data["ego_future"].shape == (6, 8, 3) and data["agent_future"].shape[2] == 8
-    planner = two_stage.ego_mlp_planner(WorldConfig(), 5, 6, progress=False)
-    sample = {k: v[0] for k, v in data.items()}
-    plan = planner(sample)
+    planner = two_stage.trained_planner(kind, WorldConfig(), 5, 6, progress=False)
+    plan = planner({k: v[0] for k, v in data.items()})
     assert plan.shape == (8, 2) and np.isfinite(plan).all()
+
+
+def test_the_constant_velocity_plan_extrapolates_the_ego_velocity():
+    sample = {"ego_status": np.zeros((4, 8))}
+    sample["ego_status"][-1, 4:6] = (8.0, 1.0)
+    plan = two_stage.reference_planners()["constant velocity"](sample)
+    np.testing.assert_allclose(plan, np.outer(navhard.PLAN_TIMES[1:], [8.0, 1.0]))
 
 
 @pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--train-groups", "1"], "--train-groups")])

@@ -10,10 +10,10 @@ from .observe import COMMANDS, N_FUT
 HORIZONS = (2, 4, 6)  # future steps at 1 s, 2 s, 3 s (2 Hz)
 
 
-def constant_velocity(ego_status):
-    """(N, 6, 2) waypoints extrapolating the current velocity (vx, vy of the last history step);
-    numpy or torch in, the same out."""
-    t = 0.5 * np.arange(1, N_FUT + 1)
+def constant_velocity(ego_status, horizon: int = N_FUT):
+    """(N, horizon, 2) waypoints at 2 Hz extrapolating the current velocity (vx, vy of the last
+    history step); numpy or torch in, the same out."""
+    t = 0.5 * np.arange(1, horizon + 1)
     if isinstance(ego_status, torch.Tensor):
         t = torch.as_tensor(t, dtype=ego_status.dtype)
     return ego_status[:, -1, None, 4:6] * t[None, :, None]

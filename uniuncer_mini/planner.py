@@ -14,7 +14,7 @@ decoder feature where there is one). Elements more likely "no object" than not a
 every attention. With s_uncer / d_uncer the branch's tokens go through the paper's fusion module
 (their b with their vertices); with uncer_gate the gate, pooled over the uncertainty-aware tokens,
 weighs the history. An ego query (ego-status history) attends to the tokens (and the temporal
-features, where the planner has them) and scores 3 commands x K modes x 6 waypoints, each the
+features, where the planner has them) and scores 3 commands x K modes x T waypoints (6: 3 s), each the
 constant-velocity extrapolation of the ego status plus an anchor plus a predicted offset.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from torch import nn
 from .baselines import constant_velocity
 from .fusion import UncertaintyFusion
 from .gate import UncertaintyGate
-from .observe import N_FUT, N_HIST
+from .observe import N_HIST
 
 MAP_CLASSES, AGENT_CLASSES = 4, 5
 N_MAP_POINTS, N_BOX_VERTICES = 20, 5
@@ -70,8 +70,8 @@ class Planner(nn.Module):
     def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
                  fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate_target: str | None = None,
                  gate_bias: float = 0.0, temporal: bool = True):
-        """anchors: (3 commands, K, 6, 2) k-means of how training experts depart from constant
-        velocity (train.planning_anchors); fusion_branches: "map", "agent" (s_uncer, d_uncer);
+        """anchors: (3 commands, K, T, 2) k-means of how training experts depart from constant
+        velocity (train.planning_anchors; T waypoints at 2 Hz: the plans' horizon); fusion_branches: "map", "agent" (s_uncer, d_uncer);
         gate_target: None (no gate), "temporal" or "ego"; temporal: the planner gets temporal features."""
         super().__init__()
         self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
@@ -84,8 +84,9 @@ class Planner(nn.Module):
         self.ego_status = mlp(N_HIST * STATUS_FEATURES, d)
         self.decoder = decoder(d, heads, layers)
         self.register_buffer("anchors", anchors.float().clone())
-        self.anchor_embedding = mlp(N_FUT * 2, d)
-        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, N_FUT * 2 + 1))
+        self.horizon = anchors.shape[-2]
+        self.anchor_embedding = mlp(self.horizon * 2, d)
+        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.horizon * 2 + 1))
 
     def tokens(self, p: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(map tokens, map keep mask, agent tokens, agent keep mask), fused where the planner has fusion."""
@@ -129,8 +130,8 @@ class Planner(nn.Module):
         # survive three normalised attention layers
         modes = (ego + status)[:, None, None] + self.anchor_embedding(self.anchors.flatten(-2) / POSITION_UNIT)[None]
         head = self.mode_head(modes)                                     # (B, 3, K, 13)
-        prior = constant_velocity(ego_status)                            # (B, 6, 2), from the (gated) status
-        trajectories = prior[:, None, None] + self.anchors[None] + head[..., :-1].unflatten(-1, (N_FUT, 2))
+        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2), from the (gated) status
+        trajectories = prior[:, None, None] + self.anchors[None] + head[..., :-1].unflatten(-1, (self.horizon, 2))
         return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
 
 
@@ -149,8 +150,9 @@ class PlannerEnsemble(nn.Module):
 
     def forward(self, perception: dict, ego_status: torch.Tensor, temporal: torch.Tensor | None = None) -> dict:
         outs = [m(perception, ego_status, temporal) for m in self.members]
-        best = [o["trajectories"].gather(2, o["mode_logits"].argmax(-1)[..., None, None, None].expand(-1, -1, 1, N_FUT, 2))
-                for o in outs]                                           # (B, 3, 1, 6, 2) each
+        horizon = self.members[0].horizon
+        best = [o["trajectories"].gather(2, o["mode_logits"].argmax(-1)[..., None, None, None]
+                                         .expand(-1, -1, 1, horizon, 2)) for o in outs]   # (B, 3, 1, T, 2) each
         plans = torch.stack(best).mean(0)
         gates = [o["gate"] for o in outs]
         return {"trajectories": plans, "mode_logits": plans.new_zeros(plans.shape[:3]),

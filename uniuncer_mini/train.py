@@ -29,10 +29,12 @@ def to_batch(data: dict, index, device: str = "cpu") -> dict:
 
 
 def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
-    """(3, k, 6, 2) anchors: k-means, per command, of how the training experts depart from
-    constant-velocity extrapolation (all scenes for a command with fewer than k of them)."""
+    """(3, k, T, 2) anchors (T: the experts' waypoints): k-means, per command, of how the training
+    experts depart from constant-velocity extrapolation (all scenes for a command with fewer than
+    k of them)."""
     rng = np.random.default_rng(seed)
-    residual = (data["ego_future"][..., :2] - constant_velocity(data["ego_status"])).reshape(-1, 12)
+    horizon = data["ego_future"].shape[1]
+    residual = (data["ego_future"][..., :2] - constant_velocity(data["ego_status"], horizon)).reshape(-1, 2 * horizon)
     out = []
     for c in range(len(COMMANDS)):
         trajs = residual[data["command"] == c].astype(np.float64)

@@ -2,7 +2,7 @@
 analogue) on the groups of `navhard`, and its table:
 
     python -m uniuncer_mini.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
-    python -m uniuncer_mini.two_stage --groups 20 --train-groups 2000   # and a trained ego-status MLP
+    python -m uniuncer_mini.two_stage --groups 20 --train-groups 2000   # and trained planners (TRAINED)
 
 Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
 sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
+from .baselines import constant_velocity
 from .config import WorldConfig
 from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
 from .geometry import to_frame
@@ -154,27 +155,36 @@ def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: i
 
 def reference_planners() -> dict[str, Planner]:
     """Planners that need no training: the expert's own future (an upper bound: it reads the
-    future), constant velocity straight ahead at the ego's speed, standing still."""
-    def constant_velocity(sample):
-        speed = float(np.hypot(*sample["ego_status"][-1, 4:6]))
-        return np.stack([speed * PLAN_TIMES[1:], np.zeros(FUTURE)], 1)
-    return {"expert": lambda sample: sample["ego_future"][:, :2], "constant velocity": constant_velocity,
+    future), constant velocity (the ego's current velocity extrapolated), standing still."""
+    return {"expert": lambda sample: sample["ego_future"][:, :2],
+            "constant velocity": lambda sample: constant_velocity(sample["ego_status"][None], FUTURE)[0],
             "standing still": lambda sample: np.zeros((FUTURE, 2))}
 
 
-def ego_mlp_planner(cfg: WorldConfig, seed: int, groups: int, progress: bool = True) -> Planner:
-    """The ego-status MLP (baselines.EgoMLP) with 4 s plans, trained on both frames of `groups`
-    groups of world seed `seed` (keep it apart from the evaluation's), a tenth of them held out
-    to choose the best epoch."""
+TRAINED = ("ego-status MLP", "planner on ground truth", "planner on the sensor's vertices")
+
+
+def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, progress: bool = True) -> Planner:
+    """A planner of TRAINED with 4 s plans, trained on both frames of `groups` groups of world seed
+    `seed` (keep it apart from the evaluation's), a tenth of them held out to choose the best
+    epoch: the ego-status MLP (baselines.EgoMLP), or the model's planner on the ground truth or
+    on the sensor's vertices (model.InstrumentPlanner, the open-loop ladder's instrument rows)."""
     import torch
     from .baselines import EgoMLP
-    from .train import BATCH_KEYS, to_batch, train
+    from .model import InstrumentPlanner, ModelConfig
+    from .train import BATCH_KEYS, planning_anchors, to_batch, train
     from .world import stack
+    if kind not in TRAINED:
+        raise ValueError(f"kind must be one of {TRAINED}, got {kind!r}")
     data = samples(cfg, seed, range(groups))
     n_val = max(2, len(data["raster"]) // 10)
     torch.manual_seed(seed)
-    model = EgoMLP(horizon=FUTURE)
-    schedule = dict(epochs=30, planner_epochs=0, batch_size=64, lr=2e-3)
+    if kind == TRAINED[0]:
+        model, schedule = EgoMLP(horizon=FUTURE), dict(epochs=30, planner_epochs=0, batch_size=64, lr=2e-3)
+    else:
+        perception = "ground_truth" if kind == TRAINED[1] else "sensor"
+        model = InstrumentPlanner(ModelConfig(perception=perception), planning_anchors(data, 6, seed))
+        schedule = dict(epochs=12, planner_epochs=0, batch_size=32, lr=2e-3)
     train(model, {k: v[n_val:] for k, v in data.items()}, {k: v[:n_val] for k, v in data.items()}, schedule, seed,
           progress=progress)
     model.eval()
@@ -211,7 +221,7 @@ def main(argv=None) -> int:
     parser.add_argument("--filter", choices=FILTER_VARIANTS, default="recomputed",
                         help="the human filter's devkit variant (default recomputed)")
     parser.add_argument("--train-groups", type=int, default=0,
-                        help="also train and score the ego-status MLP on this many groups of world seed SEED + 1")
+                        help="also train and score the planners of TRAINED on this many groups of world seed SEED + 1")
     args = parser.parse_args(argv)
     if args.groups < 1:
         parser.error(f"--groups must be >= 1, got {args.groups}")
@@ -221,8 +231,8 @@ def main(argv=None) -> int:
     groups = build_groups(cfg, args.seed, range(args.groups))
     prepared = prepare(groups)
     planners = reference_planners()
-    if args.train_groups:
-        planners["ego-status MLP"] = ego_mlp_planner(cfg, args.seed + 1, args.train_groups)
+    for kind in TRAINED if args.train_groups else ():
+        planners[kind] = trained_planner(kind, cfg, args.seed + 1, args.train_groups)
     results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared, filter_variant=args.filter)[0]
                for name, planner in planners.items()}
     print(table(results, args.filter))
