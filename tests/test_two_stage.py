@@ -64,7 +64,7 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
 def test_trained_planners_learn_4_s_plans_from_the_benchmark_frames(kind):
     data = navhard.samples(WorldConfig(), 5, range(3))
     assert data["ego_future"].shape == (6, 8, 3) and data["agent_future"].shape[2] == 8
-    planner = two_stage.trained_planner(kind, WorldConfig(), 5, 6, progress=False)
+    planner = two_stage.trained_planner(kind, WorldConfig(), 5, 6, epochs=2, progress=False)
     plan = planner({k: v[0] for k, v in data.items()})
     assert plan.shape == (8, 2) and np.isfinite(plan).all()
 
@@ -76,7 +76,9 @@ def test_the_constant_velocity_plan_extrapolates_the_ego_velocity():
     np.testing.assert_allclose(plan, np.outer(navhard.PLAN_TIMES[1:], [8.0, 1.0]))
 
 
-@pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--train-groups", "1"], "--train-groups")])
+@pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--train-groups", "1"], "--train-groups"),
+                                        (["--train-epochs", "0"], "--train-epochs"),
+                                        (["--planners", "oracle"], "--planners")])
 def test_cli_refuses_bad_arguments(args, flag, capsys):
     with pytest.raises(SystemExit) as exit_info:
         two_stage.main(args)

@@ -164,11 +164,13 @@ def reference_planners() -> dict[str, Planner]:
 TRAINED = ("ego-status MLP", "planner on ground truth", "planner on the sensor's vertices")
 
 
-def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, progress: bool = True) -> Planner:
+def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, epochs: int | None = None,
+                    progress: bool = True) -> Planner:
     """A planner of TRAINED with 4 s plans, trained on both frames of `groups` groups of world seed
     `seed` (keep it apart from the evaluation's), a tenth of them held out to choose the best
-    epoch: the ego-status MLP (baselines.EgoMLP), or the model's planner on the ground truth or
-    on the sensor's vertices (model.InstrumentPlanner, the open-loop ladder's instrument rows)."""
+    epoch: the ego-status MLP (baselines.EgoMLP, default 30 epochs), or the model's planner on the
+    ground truth or on the sensor's vertices (model.InstrumentPlanner, the open-loop ladder's
+    instrument rows, default 12 epochs)."""
     import torch
     from .baselines import EgoMLP
     from .model import InstrumentPlanner, ModelConfig
@@ -185,6 +187,7 @@ def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, progres
         perception = "ground_truth" if kind == TRAINED[1] else "sensor"
         model = InstrumentPlanner(ModelConfig(perception=perception), planning_anchors(data, 6, seed))
         schedule = dict(epochs=12, planner_epochs=0, batch_size=32, lr=2e-3)
+    schedule["epochs"] = schedule["epochs"] if epochs is None else epochs
     train(model, {k: v[n_val:] for k, v in data.items()}, {k: v[:n_val] for k, v in data.items()}, schedule, seed,
           progress=progress)
     model.eval()
@@ -222,17 +225,28 @@ def main(argv=None) -> int:
                         help="the human filter's devkit variant (default recomputed)")
     parser.add_argument("--train-groups", type=int, default=0,
                         help="also train and score the planners of TRAINED on this many groups of world seed SEED + 1")
+    parser.add_argument("--train-epochs", type=int,
+                        help="epochs of every trained planner (default: 30 the MLP, 12 the others)")
+    parser.add_argument("--planners", nargs="+", help="score only these planners (names as in the table)")
     args = parser.parse_args(argv)
     if args.groups < 1:
         parser.error(f"--groups must be >= 1, got {args.groups}")
     if args.train_groups < 0 or args.train_groups == 1:
         parser.error(f"--train-groups must be 0 (none) or >= 2, got {args.train_groups}")
+    if args.train_epochs is not None and args.train_epochs < 1:
+        parser.error(f"--train-epochs must be >= 1, got {args.train_epochs}")
+    known = list(reference_planners()) + list(TRAINED)
+    unknown = [p for p in args.planners or () if p not in known]
+    if unknown:
+        parser.error(f"--planners: unknown {unknown[0]!r} (known: {', '.join(known)})")
     cfg = WorldConfig()
     groups = build_groups(cfg, args.seed, range(args.groups))
     prepared = prepare(groups)
-    planners = reference_planners()
+    wanted = set(args.planners or known)
+    planners = {name: p for name, p in reference_planners().items() if name in wanted}
     for kind in TRAINED if args.train_groups else ():
-        planners[kind] = trained_planner(kind, cfg, args.seed + 1, args.train_groups)
+        if kind in wanted:
+            planners[kind] = trained_planner(kind, cfg, args.seed + 1, args.train_groups, args.train_epochs)
     results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared, filter_variant=args.filter)[0]
                for name, planner in planners.items()}
     print(table(results, args.filter))
