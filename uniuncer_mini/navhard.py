@@ -87,6 +87,11 @@ def _strip(centre: np.ndarray, width: float) -> np.ndarray:
     return np.concatenate([centre + side, (centre - side)[::-1]])
 
 
+def route(scene: RawScene) -> np.ndarray:
+    """(P, 2) the expert's path in a scene's (a frame's) ego frame at t = 0."""
+    return to_frame(scene.route, scene.ego[scene.current, :2], scene.ego[scene.current, 2])
+
+
 def scoring_scene(scene: RawScene) -> ScoringScene:
     """What the scorer reads of a scene (a frame), in its ego frame at t = 0, for the next 4 s."""
     now = scene.current
@@ -113,7 +118,7 @@ def scoring_scene(scene: RawScene) -> ScoringScene:
         agent_boxes=boxes, agent_kind=np.array([KIND[AGENT_CLASSES[c]] for c in scene.classes], int),
         drivable=[to_frame(p, origin, yaw0) for p in road.drivable],
         lanes=[to_frame(lane.centre, origin, yaw0) for lane in road.lanes],
-        route=to_frame(scene.route, origin, yaw0), lane_width=LANE_WIDTH,
+        route=route(scene), lane_width=LANE_WIDTH,
         intersections=[to_frame(_strip(lane.centre, LANE_WIDTH), origin, yaw0) for lane in road.lanes if lane.turn],
         red_zones=np.array(zones).reshape(-1, 4, 2), red=np.array(red, bool).reshape(-1, STEPS))
 
@@ -154,13 +159,14 @@ def drive(run: RawScene, now: int, states: np.ndarray, records: int | None = Non
     driving itself elsewhere; `records` (default the run's) long. The other vehicles react to it."""
     records = len(run.ego) if records is None else records
     origin, yaw0 = run.ego[now, :2], run.ego[now, 2]
-    at = centre_poses(states[::round(RECORD_DT / DT)][1:])                     # the FUTURE records
+    at_records = states[::round(RECORD_DT / DT)][1:]                           # the FUTURE records
+    at = centre_poses(at_records)
     script = np.full((records, 4), np.nan)
     if run.ego_script is not None:
         script[:len(run.ego_script)] = run.ego_script[:records]
     rows = now + 1 + np.arange(FUTURE)
     script[rows, :2] = from_frame(at[:, :2], origin, yaw0)
-    script[rows, 2], script[rows, 3] = at[:, 2] + yaw0, states[::round(RECORD_DT / DT)][1:, SPEED]
+    script[rows, 2], script[rows, 3] = at[:, 2] + yaw0, at_records[:, SPEED]
     rec_v, rec_w, rec_l = run_traffic([run.traffic], n_records=records, t_start=-run.current * RECORD_DT,
                                       ego_scripts=[script])[0]
     return dataclasses.replace(run, ego=rec_v[:, 0], agents=agent_records(rec_v, rec_w), lights=rec_l,

@@ -190,14 +190,16 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int
               for tr in traffics]
     light = np.concatenate([_vehicle_lights(tr, st) for tr, st in zip(traffics, states)], 1)  # (steps, N)
     red, yellow = light == 2, light == 1
-    script = np.full((n_steps + 1, N, 4), np.nan)
-    for e, ego_script in zip(ego, ego_scripts or []):
-        if ego_script is not None:
-            script[::RECORD_EVERY, e] = ego_script
+    script = None   # (steps, N, 4) where the scripted egos are put, NaN elsewhere; None: nobody is scripted
+    if ego_scripts is not None and any(s is not None for s in ego_scripts):
+        script = np.full((n_steps + 1, N, 4), np.nan)
+        for e, ego_script in zip(ego, ego_scripts):
+            if ego_script is not None:
+                script[::RECORD_EVERY, e] = ego_script
     rec_v = np.zeros((n_records, N, 4))
     for step, t in enumerate(times.tolist()):
-        put = np.flatnonzero(np.isfinite(script[step, :, 0]))
-        if len(put):
+        if script is not None:
+            put = np.flatnonzero(np.isfinite(script[step, :, 0]))
             xy[put], yaw[put], v[put] = script[step, put, :2], script[step, put, 2], script[step, put, 3]
         if step % RECORD_EVERY == 0:
             k = step // RECORD_EVERY

@@ -25,17 +25,21 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
-from .baselines import constant_velocity
+from .baselines import EgoMLP, constant_velocity
 from .config import WorldConfig
 from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
 from .geometry import to_frame
-from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, samples, \
-    score_plan, scoring_scene, track_plan
+from .model import InstrumentPlanner, ModelConfig
+from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, route, samples, \
+    score_plan, track_plan
 from .observe import observe
 from .scenario import RawScene
 from .scorer import ego_progress
+from .train import BATCH_KEYS, planning_anchors, to_batch, train
+from .world import stack
 
 CANDIDATE_SPEEDS = (0.8, 1.0, 1.2)       # the expert's pace, scaled
 CANDIDATE_OFFSETS = (-1.0, 0.0, 1.0)     # m to the left of the expert's path, reached linearly by 4 s
@@ -89,7 +93,7 @@ def varied_plans(plan: np.ndarray) -> list[np.ndarray]:
 def reference(run: RawScene, now: int) -> Reference:
     """The expert's sub-metrics and progress at record `now` of a run."""
     sub, states = score_plan(expert_plan(run, now), run, now)
-    return Reference(sub, ego_progress(states, scoring_scene(frame_at(run, now)).route))
+    return Reference(sub, ego_progress(states, route(frame_at(run, now))))
 
 
 def candidates(group: RawScene, half: int) -> list[Candidate]:
@@ -127,29 +131,32 @@ def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: i
     if filter_variant not in FILTER_VARIANTS:
         raise ValueError(f"filter_variant must be one of {FILTER_VARIANTS}, got {filter_variant!r}")
     prepared = prepare(groups, progress) if prepared is None else prepared
-    rows = {k: [] for k in ("stage", "group", "half", "distance", "score", *[f"sub_{m}" for m in SUB_METRICS])}
-
-    def add(stage, g, half, distance, sub, score):
-        for k, v in (("stage", stage), ("group", g), ("half", half), ("distance", distance), ("score", score)):
-            rows[k].append(v)
-        for m in SUB_METRICS:
-            rows[f"sub_{m}"].append(sub[m])
+    rows, subs, experts = [], [], []   # (stage, group, half, distance), the planner's and the expert's sub-metrics
     for g, group in enumerate(tqdm(groups, desc="two-stage", unit="group", disable=not progress)):
         previous = None
         for half in (1, 0):   # the companion first: its plan is the one 0.5 s before the frame at t
             rng = np.random.default_rng([seed, g, half])
             ready = prepared[g][half]
-            sub, states, plan = _plan_and_score(planner, group, group.current - half, ready.reference, cfg, rng, False,
-                                                previous)
-            expert = {m: np.array([ready.reference.expert[m]]) for m in SUB_METRICS}
-            filtered, score = human_filter({m: np.array([sub[m]]) for m in SUB_METRICS}, expert, filter_variant)
-            add(1, g, half, np.nan, {m: float(filtered[m][0]) for m in SUB_METRICS}, float(score[0]))
-            previous = states
+            sub, previous, plan = _plan_and_score(planner, group, group.current - half, ready.reference, cfg, rng,
+                                                  False, previous)
+            rows.append((1, g, half, np.nan))
+            subs.append(sub)
+            experts.append(ready.reference.expert)
             for c in ready.candidates:
-                sub2 = _plan_and_score(planner, c.run, c.now, c.reference, cfg, rng, True)[0]
-                add(2, g, half, float(np.linalg.norm(plan[-1] - c.start)), sub2,
-                    float(epdms({m: np.array([sub2[m]]) for m in SUB_METRICS})[0]))
-    per_scene = {k: np.array(v) for k, v in rows.items()}
+                rows.append((2, g, half, float(np.linalg.norm(plan[-1] - c.start))))
+                subs.append(_plan_and_score(planner, c.run, c.now, c.reference, cfg, rng, True)[0])
+                experts.append(None)
+    stage, group_index, half_index, distance = (np.array(column) for column in zip(*rows))
+    sub = {m: np.array([s[m] for s in subs], float) for m in SUB_METRICS}
+    score = epdms(sub)
+    first = stage == 1   # the human filter, on stage 1 only
+    filtered, score[first] = human_filter({m: v[first] for m, v in sub.items()},
+                                          {m: np.array([e[m] for e in experts if e is not None]) for m in SUB_METRICS},
+                                          filter_variant)
+    for m in SUB_METRICS:
+        sub[m][first] = filtered[m]
+    per_scene = {"stage": stage, "group": group_index, "half": half_index, "distance": distance, "score": score,
+                 **{f"sub_{m}": v for m, v in sub.items()}}
     return aggregate(per_scene), per_scene
 
 
@@ -171,11 +178,6 @@ def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, epochs:
     epoch: the ego-status MLP (baselines.EgoMLP, default 30 epochs), or the model's planner on the
     ground truth or on the sensor's vertices (model.InstrumentPlanner, the open-loop ladder's
     instrument rows, default 12 epochs)."""
-    import torch
-    from .baselines import EgoMLP
-    from .model import InstrumentPlanner, ModelConfig
-    from .train import BATCH_KEYS, planning_anchors, to_batch, train
-    from .world import stack
     if kind not in TRAINED:
         raise ValueError(f"kind must be one of {TRAINED}, got {kind!r}")
     data = samples(cfg, seed, range(groups))
