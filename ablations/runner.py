@@ -6,8 +6,9 @@ resumable, one lock per output folder.
     results/NAME/tables/                        compiled at the end (uniuncer_mini.tables)
 
 A run is complete when its metrics.json (written atomically, last) is readable, its config.json
-equals the config this sweep would give it and the schedule metrics.json records is its preset's
-now; complete runs are skipped, the others (failed, interrupted, made with other arguments or an
+equals the config this sweep would give it (fields added to RunConfig since it ran taking their
+defaults, which keep what older code did; its folder may have moved, so a run copied from another
+sweep counts) and the schedule metrics.json records is its preset's now; complete runs are skipped, the others (failed, interrupted, made with other arguments or an
 older preset) are run again.
 """
 from __future__ import annotations
@@ -83,8 +84,10 @@ def is_complete(run: Run) -> bool:
         config = json.loads((run.folder / "config.json").read_text())
     except (OSError, ValueError):
         return False
+    expected = run.config.to_dict()
+    config = {**RunConfig().to_dict(), **config, "out": expected["out"]}
     # the schedule too: a preset whose epochs or scene counts changed since makes the run stale
-    return (config == run.config.to_dict() and metrics.get("schedule") == run.config.schedule
+    return (config == expected and metrics.get("schedule") == run.config.schedule
             and all(k in metrics for k in REQUIRED_METRICS))
 
 

@@ -202,6 +202,20 @@ def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, mo
     assert not is_complete(run)
 
 
+def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(tmp_path, two_rows):
+    from ablations import runner
+    from uniuncer_mini.files import write_json
+    run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
+    run.folder.mkdir(parents=True)
+    older = {k: v for k, v in run.config.to_dict().items() if k != "planner_ensemble"}
+    write_json(run.folder / "config.json", {**older, "out": "/elsewhere/runs/baseline__seed0"})
+    write_json(run.folder / "metrics.json", {**{k: 1.0 for k in runner.REQUIRED_METRICS},
+                                             "schedule": run.config.schedule})
+    assert is_complete(run)
+    write_json(run.folder / "config.json", {**older, "planner_ensemble": 3})  # a field set otherwise
+    assert not is_complete(run)
+
+
 def test_a_kernel_that_dies_while_starting_is_started_again(tmp_path, two_rows, monkeypatch):
     import papermill
     from ablations import runner
