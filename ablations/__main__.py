@@ -18,8 +18,8 @@ import os
 import sys
 from pathlib import Path
 
-from uniuncer_mini.config import ConfigError
-from uniuncer_mini.runconfig import PRESETS
+from uniuncer_mini.experiment.runconfig import PRESETS
+from uniuncer_mini.world.config import ConfigError
 
 from . import cluster
 from .grid import available, load_grid
@@ -65,7 +65,7 @@ def _hard_split(args, parser) -> int:
     except SweepLocked as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from uniuncer_mini.tables import compile_tables
+    from uniuncer_mini.evaluation.tables import compile_tables
     written = compile_tables(args.sweep)
     print(f"{len(folders)} run(s) scored on the hard split")
     if "tab4_hard" in written:
@@ -96,7 +96,7 @@ def _run(args, parser) -> int:
     except SweepLocked as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from uniuncer_mini.tables import compile_tables
+    from uniuncer_mini.evaluation.tables import compile_tables
     try:
         written = compile_tables(out)
         main_table = "tab1" if (grid.paper or "").startswith("tab1") else "tab4"
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
         return _run(args, parser)
     if args.command == "hard-split":
         return _hard_split(args, parser)
-    from uniuncer_mini.tables import TableError, compare, compile_tables
+    from uniuncer_mini.evaluation.tables import TableError, compare, compile_tables
     if getattr(args, "out", None) is not None and args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out}: exists and is not a folder")
     try:

@@ -15,8 +15,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from uniuncer_mini.config import ConfigError
-from uniuncer_mini.runconfig import RunConfig
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.world.config import ConfigError
 
 GRIDS = Path(__file__).resolve().parent / "grids"
 ROW_KEYS = {"name", "label", "paper_row", "context", "versus"}

@@ -3,7 +3,7 @@ resumable, one lock per output folder.
 
     results/NAME/sweep.json                     grid, preset, seeds of the sweep
     results/NAME/runs/<row>__seed<k>/           config.json, metrics.json, notebook.ipynb, log.csv, ...
-    results/NAME/tables/                        compiled at the end (uniuncer_mini.tables)
+    results/NAME/tables/                        compiled at the end (uniuncer_mini.evaluation.tables)
 
 A run is complete when its metrics.json (written atomically, last) is readable, its config.json
 equals the config this sweep would give it (fields added to RunConfig since it ran taking their
@@ -26,11 +26,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from uniuncer_mini.config import ConfigError
+from uniuncer_mini.evaluation.metrics import HARD_PREFIX
+from uniuncer_mini.experiment.run import score_hard_split
+from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.files import write_json
-from uniuncer_mini.metrics import HARD_PREFIX
-from uniuncer_mini.run import score_hard_split
-from uniuncer_mini.runconfig import RunConfig
+from uniuncer_mini.world.config import ConfigError
 
 from . import cluster
 from .grid import Grid
@@ -201,7 +201,7 @@ def _summary_line(run: Run, result: dict) -> str:
 
 def prepare_worlds(runs: list[Run]):
     """Generate (or find in the cache) every dataset the runs need, once, before the workers start."""
-    from uniuncer_mini.run import datasets
+    from uniuncer_mini.experiment.run import datasets
     seen = set()
     for run in runs:
         key = (json.dumps(run.config.world, sort_keys=True), run.config.preset, run.config.data_seed,

@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from uniuncer_mini.experiment.run import build_model, datasets, run_experiment
+from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.files import write_json
-from uniuncer_mini.losses import losses
-from uniuncer_mini.run import build_model, datasets, run_experiment
-from uniuncer_mini.runconfig import RunConfig
-from uniuncer_mini.train import to_batch
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.losses import losses
 
 FULL = dict(s_uncer=True, d_uncer=True, uncer_gate=True)
 

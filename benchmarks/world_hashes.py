@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uniuncer_mini.config import DATASET_FORMAT, SPLITS, WorldConfig
-from uniuncer_mini.world import generate
+from uniuncer_mini.world.config import DATASET_FORMAT, SPLITS, WorldConfig
+from uniuncer_mini.world.dataset import generate
 
 REFERENCE = Path(__file__).with_name("world_hashes.json")
 

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from uniuncer_mini.baselines import world_statistics
-from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.evaluation.metrics import world_statistics
 from uniuncer_mini.files import write_json
-from uniuncer_mini.observe import observe
-from uniuncer_mini.scenario import build_scenes
-from uniuncer_mini.world import generate, save
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.dataset import generate, save
+from uniuncer_mini.world.observe import observe
+from uniuncer_mini.world.scenario import build_scenes
 
 
 def stage_times(cfg: WorldConfig, chunks: int = 6, size: int = 50) -> dict:

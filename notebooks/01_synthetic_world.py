@@ -43,11 +43,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from uniuncer_mini.baselines import world_statistics
-from uniuncer_mini.config import LAYOUTS, WorldConfig
+from uniuncer_mini.evaluation.metrics import world_statistics
 from uniuncer_mini.geometry import box_corners
-from uniuncer_mini.plotting import draw_raster, draw_scene
-from uniuncer_mini.world import ARRAYS, first_scenes, generate
+from uniuncer_mini.world.config import LAYOUTS, WorldConfig
+from uniuncer_mini.world.dataset import ARRAYS, first_scenes, generate
+from uniuncer_mini.world.plotting import draw_raster, draw_scene
 
 cfg = WorldConfig()
 tour = first_scenes(generate(cfg, SCENE + 1, SEED, progress=False), SCENE + 1)[SCENE]

@@ -17,15 +17,15 @@
 # The full model (all three modules on) on a mini SparseDrive:
 #
 # 1. the BEV encoder and the perception decoders;
-# 2. the **Laplace head** (`uniuncer_mini/laplace.py`): every map and agent vertex as
+# 2. the **Laplace head** (`uniuncer_mini/models/laplace.py`): every map and agent vertex as
 #    Laplace(mu, b), drawn as ellipses, and b against the world's true noise scale;
-# 3. the **uncertainty fusion** (`uniuncer_mini/fusion.py`): which uncertainty features each query
+# 3. the **uncertainty fusion** (`uniuncer_mini/models/fusion.py`): which uncertainty features each query
 #    attends to;
-# 4. the **uncertainty-aware gate** (`uniuncer_mini/gate.py`): how much history each scene keeps;
+# 4. the **uncertainty-aware gate** (`uniuncer_mini/models/gate.py`): how much history each scene keeps;
 # 5. the planner's modes for the expert's command.
 #
 # A model has to be trained for the pictures to mean anything: give `RUN_DIR` a finished run folder
-# (for example one of `python -m uniuncer_mini.run ... --out DIR`), or leave it empty and the
+# (for example one of `python -m uniuncer_mini.experiment.run ... --out DIR`), or leave it empty and the
 # notebook trains one with `PRESET` (the `quick` preset takes about a minute).
 
 # %% tags=["parameters"]
@@ -53,14 +53,14 @@ import numpy as np
 import pandas as pd
 import torch
 
-from uniuncer_mini.model import CURRENT_CHANNELS
-from uniuncer_mini.planner import AGENT_CLASSES, MAP_CLASSES
-from uniuncer_mini.observe import COMMANDS
-from uniuncer_mini.plotting import draw_plan, draw_scene, draw_uncertainty
-from uniuncer_mini.run import datasets, load_model, run_experiment
-from uniuncer_mini.runconfig import RunConfig
-from uniuncer_mini.train import to_batch
-from uniuncer_mini.world import first_scenes
+from uniuncer_mini.experiment.run import datasets, load_model, run_experiment
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.model import CURRENT_CHANNELS
+from uniuncer_mini.models.planner import AGENT_CLASSES, MAP_CLASSES
+from uniuncer_mini.world.dataset import first_scenes
+from uniuncer_mini.world.observe import COMMANDS
+from uniuncer_mini.world.plotting import draw_plan, draw_scene, draw_uncertainty
 
 if not RUN_DIR:
     run_experiment(RunConfig(preset=PRESET, seed=SEED, s_uncer=True, d_uncer=True, uncer_gate=True, out=OUT))
@@ -83,7 +83,7 @@ world = cfg.world_config()
 # and the vehicle channels of t-1 and t-2, from which the agent head estimates each agent's
 # velocity; all four frames reach the planner through the temporal features, which the gate
 # weighs. The planner reads one token per map element and per agent: its vertices, class
-# probabilities and velocity, plus its decoder query (`uniuncer_mini/planner.py`).
+# probabilities and velocity, plus its decoder query (`uniuncer_mini/models/planner.py`).
 
 # %%
 with torch.no_grad():
@@ -128,7 +128,7 @@ fig.tight_layout()
 plt.show()
 
 # %%
-from uniuncer_mini.matching import gather_matched
+from uniuncer_mini.models.matching import gather_matched
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
 for ax, branch in zip(axes, ("map", "agent")):

@@ -15,8 +15,8 @@
 # # 03 · Train and evaluate one experiment
 #
 # This is the parameterized notebook the ablation sweep executes once per (grid row, seed). It
-# calls `uniuncer_mini.run.run_experiment`, the same function as
-# `python -m uniuncer_mini.run`, so a notebook run and a headless run give the same numbers.
+# calls `uniuncer_mini.experiment.run.run_experiment`, the same function as
+# `python -m uniuncer_mini.experiment.run`, so a notebook run and a headless run give the same numbers.
 #
 # 1. parameters: the paper's three flags, the options where the official code differs, seed,
 #    preset and the run folder; validated before anything is generated or written;
@@ -39,7 +39,7 @@ PROGRESS = True                # progress bars (a sweep turns them off)
 SHOW_SCENES = 4                # test scenes drawn with their plans
 
 # %%
-from uniuncer_mini.runconfig import RunConfig
+from uniuncer_mini.experiment.runconfig import RunConfig
 
 _PARAMETERS = {"S_UNCER", "D_UNCER", "UNCER_GATE", "GATE_TARGET", "OPTIONS", "SEED", "PRESET", "OUT", "PROGRESS",
                "SHOW_SCENES"}
@@ -71,9 +71,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from uniuncer_mini.plotting import draw_plan, draw_scene
-from uniuncer_mini.run import datasets, run_experiment
-from uniuncer_mini.world import first_scenes
+from uniuncer_mini.experiment.run import datasets, run_experiment
+from uniuncer_mini.world.dataset import first_scenes
+from uniuncer_mini.world.plotting import draw_plan, draw_scene
 
 metrics = run_experiment(cfg, progress=PROGRESS)
 run_dir = Path(cfg.out)
@@ -81,7 +81,7 @@ print(f"{metrics['run_id']}: {metrics['total_s']:.0f} s, metrics in {run_dir / '
 
 # %% [markdown]
 # ## Training curves
-# Each loss term with its weight applied (see `uniuncer_mini.losses`), and the validation L2 that
+# Each loss term with its weight applied (see `uniuncer_mini.models.losses`), and the validation L2 that
 # selects the best checkpoint. Stage 1 trains the whole model on all its losses; after the dotted
 # line, stage 2 trains the planner alone on the frozen perception, over more scenes (planning
 # terms only).

@@ -39,7 +39,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import Markdown, display
 
-from uniuncer_mini.tables import TableError, compare_with_paper, compile_tables, load_sweep
+from uniuncer_mini.evaluation.tables import TableError, compare_with_paper, compile_tables, load_sweep
 
 written = compile_tables(SWEEP)
 info, runs = load_sweep(Path(SWEEP))
@@ -70,7 +70,7 @@ for name in ("tab4", "tab4_hard", "tab1", "tab1_hard", "tab5", "uncertainty", "u
 # %%
 import pandas as pd
 
-from uniuncer_mini.tables import PAPER_DIR
+from uniuncer_mini.evaluation.tables import PAPER_DIR
 
 rows = info["grid"]["rows"]
 labels = {r["name"]: r["label"] for r in rows}
@@ -174,7 +174,7 @@ except TableError as err:
 
 # %%
 if COMPARE_WITH:
-    from uniuncer_mini.tables import compare_sweeps, setup_differences
+    from uniuncer_mini.evaluation.tables import compare_sweeps, setup_differences
     display(Markdown("\n".join(setup_differences(Path(SWEEP), Path(COMPARE_WITH)))))
     display(compare_sweeps(Path(SWEEP), Path(COMPARE_WITH)))
 else:

@@ -62,12 +62,12 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from uniuncer_mini import analysis
-from uniuncer_mini.plotting import draw_plan, draw_scene, draw_uncertainty
-from uniuncer_mini.run import hard_split, load_model, run_experiment, test_split
-from uniuncer_mini.runconfig import RunConfig
-from uniuncer_mini.train import to_batch
-from uniuncer_mini.world import first_scenes
+from uniuncer_mini.evaluation import analysis
+from uniuncer_mini.experiment.run import hard_split, load_model, run_experiment, test_split
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.world.dataset import first_scenes
+from uniuncer_mini.world.plotting import draw_plan, draw_scene, draw_uncertainty
 
 if not RUN_DIR:
     RUN_DIR = f"{OUT}/full"

@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from uniuncer_mini.files import write_json
-
-from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.world import generate
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.dataset import generate
 
 
 @pytest.fixture(scope="session")

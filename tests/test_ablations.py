@@ -162,6 +162,7 @@ def test_a_second_runner_is_refused(tmp_path, two_rows, capsys):
 
 def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path, two_rows, shared_cache, monkeypatch):
     import jupytext
+
     from ablations import runner
     monkeypatch.setenv("UNIUNCER_CACHE", str(shared_cache))
     notebook = jupytext.read(runner.NOTEBOOK)
@@ -187,8 +188,8 @@ def test_when_every_run_fails_the_cause_is_the_last_line(tmp_path, two_rows, mon
 
 def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, monkeypatch):
     from ablations import runner
+    from uniuncer_mini.experiment.runconfig import PRESETS
     from uniuncer_mini.files import write_json
-    from uniuncer_mini.runconfig import PRESETS
     run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
     run.folder.mkdir(parents=True)
     write_json(run.folder / "config.json", run.config.to_dict())
@@ -218,6 +219,7 @@ def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(t
 
 def test_a_kernel_that_dies_while_starting_is_started_again(tmp_path, two_rows, monkeypatch):
     import papermill
+
     from ablations import runner
     run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
     calls = []

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from uniuncer_mini import analysis
-from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.laplace import pit
-from uniuncer_mini.model import MiniSparseDrive, ModelConfig
-from uniuncer_mini.scenario import EVENTS
-from uniuncer_mini.train import planning_anchors
-from uniuncer_mini.world import generate
+from uniuncer_mini.evaluation import analysis
+from uniuncer_mini.experiment.train import planning_anchors
+from uniuncer_mini.models.laplace import pit
+from uniuncer_mini.models.model import MiniSparseDrive, ModelConfig
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.dataset import generate
+from uniuncer_mini.world.scenario import EVENTS
 
 
 @pytest.fixture(scope="module")

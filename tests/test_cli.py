@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from ablations import __main__ as ablations_cli
-from uniuncer_mini import run, world
-from uniuncer_mini.config import WorldConfig
+from uniuncer_mini.experiment import run
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world import dataset as world
 
 
 @pytest.fixture

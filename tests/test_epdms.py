@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from uniuncer_mini import epdms as E
+from uniuncer_mini.evaluation import epdms as E
 
 
 def _sub(n, **values):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from uniuncer_mini import laplace
+from uniuncer_mini.models import laplace
 
 
 def test_nll_matches_torch_distributions():

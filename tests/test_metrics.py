@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from uniuncer_mini.metrics import detection_quality, per_scene_planning, planning_metrics
+from uniuncer_mini.evaluation.metrics import detection_quality, per_scene_planning, planning_metrics
 
 
 def _scene(n_agents=1):

@@ -5,17 +5,19 @@ import numpy as np
 import pytest
 import torch
 
-from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.fusion import CrossAttention, UncertaintyFusion
-from uniuncer_mini.gate import UncertaintyGate
+from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
-from uniuncer_mini.matching import match, vertex_cost
-from uniuncer_mini.losses import planning_terms
-from uniuncer_mini.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch, InstrumentPlanner,
-                                 MiniSparseDrive, ModelConfig, box_vertices, make_planner)
-from uniuncer_mini.planner import PlannerEnsemble, dataset_perception, select_plan
-from uniuncer_mini.train import planner_input_cache, planning_anchors, to_batch
-from uniuncer_mini.world import generate
+from uniuncer_mini.models.fusion import CrossAttention, UncertaintyFusion
+from uniuncer_mini.models.gate import UncertaintyGate
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.losses import planning_terms
+from uniuncer_mini.models.matching import match, vertex_cost
+from uniuncer_mini.models.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch,
+                                        InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
+                                        make_planner)
+from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception, select_plan
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.dataset import generate
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,14 @@ records and hand-made plans."""
 import numpy as np
 import pytest
 
-from uniuncer_mini import navhard
-from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.epdms import epdms
+from uniuncer_mini.evaluation import navhard
+from uniuncer_mini.evaluation.epdms import epdms
+from uniuncer_mini.evaluation.scorer import ego_corners, ego_progress
 from uniuncer_mini.geometry import to_frame
-from uniuncer_mini.observe import observe
-from uniuncer_mini.scenario import CURRENT, agent_records
-from uniuncer_mini.scorer import ego_corners, ego_progress
-from uniuncer_mini.traffic import simulate as run_traffic
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.observe import observe
+from uniuncer_mini.world.scenario import CURRENT, agent_records
+from uniuncer_mini.world.traffic import simulate as run_traffic
 
 
 @pytest.fixture(scope="module")

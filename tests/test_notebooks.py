@@ -54,7 +54,7 @@ def test_notebook_runs(name, tmp_path):
     if name == "03_train_and_evaluate":  # the notebook and the command line give the same numbers
         import json
 
-        from uniuncer_mini import run
+        from uniuncer_mini.experiment import run
         argv = ["--preset", "smoke", "--s-uncer", "--d-uncer", "--uncer-gate", "--out", str(tmp_path / "cli"), "--quiet"]
         assert run.main(argv) == 0
         nb, cli = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("run", "cli"))

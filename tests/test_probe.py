@@ -4,7 +4,7 @@ ideal observer of the raster could know, and calibration against it is fair."""
 import pytest
 from scipy import stats
 
-from uniuncer_mini.probe import fit_probe, probe_spearman, vertex_patches
+from uniuncer_mini.world.probe import fit_probe, probe_spearman, vertex_patches
 
 
 def _split(samples, train_scenes=350):

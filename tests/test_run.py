@@ -8,11 +8,12 @@ import pandas as pd
 import pytest
 
 from ablations.__main__ import main as ablations_main
-from uniuncer_mini import losses, run
-from uniuncer_mini.config import ConfigError
-from uniuncer_mini.losses import NonFiniteLoss
-from uniuncer_mini.runconfig import RunConfig
-from uniuncer_mini.train import predict_plans
+from uniuncer_mini.experiment import run
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.models import losses
+from uniuncer_mini.models.interface import predict_plans
+from uniuncer_mini.models.losses import NonFiniteLoss
+from uniuncer_mini.world.config import ConfigError
 
 PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
 UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman")]
@@ -89,6 +90,17 @@ def test_reference_planners(planner, tmp_path):
     assert m["l2_avg"] > 0 and (tmp_path / planner / "metrics.json").exists()
 
 
+@pytest.mark.parametrize("options", [{}, {"d_uncer": True, "uncer_gate": True, "gate_target": "ego",
+                                          "diffusion_status": "history"}, {"perception": "sensor", "d_uncer": True}])
+def test_a_diffusiondrive_run_reloads_to_the_same_plans(options, tmp_path):
+    cfg = RunConfig(preset="smoke", planner="diffusiondrive", out=str(tmp_path / "dd"), **options)
+    m = run.run_experiment(cfg, progress=False)
+    assert m["l2_avg"] > 0
+    _, model = run.load_model(tmp_path / "dd")
+    with np.load(tmp_path / "dd" / "per_scene.npz") as z:
+        np.testing.assert_allclose(predict_plans(model, run.test_split(cfg, progress=False)), z["plan"], atol=1e-5)
+
+
 def test_a_run_whose_planner_reads_the_decoded_elements_only(tmp_path):
     cfg = RunConfig(preset="smoke", planner_reads="decoded", s_uncer=True, out=str(tmp_path / "decoded"))
     m = run.run_experiment(cfg, progress=False)
@@ -121,6 +133,9 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"planner_reads": "decoded", "uncer_gate": True}, "gate_target"),
     ({"planner_ensemble": 0}, "planner_ensemble"),
     ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),
+    ({"planner": "diffusiondrive", "s_uncer": True}, "s_uncer"),
+    ({"planner": "diffusiondrive", "uncer_gate": True, "gate_target": "ego"}, "gate_target"),
+    ({"diffusion_status": "history"}, "diffusion_status"),
     ({"colour": "red"}, "colour"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):

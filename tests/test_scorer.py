@@ -4,9 +4,9 @@ boxes are given at every 0.1 s step."""
 import numpy as np
 import pytest
 
-from uniuncer_mini import scorer as S
-from uniuncer_mini import simulation as sim
-from uniuncer_mini.epdms import SUB_METRICS
+from uniuncer_mini.evaluation import scorer as S
+from uniuncer_mini.evaluation import simulation as sim
+from uniuncer_mini.evaluation.epdms import SUB_METRICS
 
 T = 41  # 4 s at 0.1 s, the plan's start included
 TIME = np.arange(T) * sim.DT

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import optimize
 
-from uniuncer_mini import simulation as sim
+from uniuncer_mini.evaluation import simulation as sim
 
 TIMES = 0.5 * np.arange(9)                  # 8 poses at 2 Hz after the current one: 4 s
 

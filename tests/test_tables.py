@@ -4,9 +4,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-
-from uniuncer_mini import tables
 from conftest import make_sweep
+
+from uniuncer_mini.evaluation import tables
+
 
 def test_means_sd_and_bold(tmp_path):
     make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})

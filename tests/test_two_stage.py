@@ -3,10 +3,10 @@ of issue 10, the human filter on stage 1, against hand-made plans and the expert
 import numpy as np
 import pytest
 
-from uniuncer_mini import navhard, two_stage
-from uniuncer_mini.config import WorldConfig
-from uniuncer_mini.epdms import SUB_METRICS
-from uniuncer_mini.scenario import CURRENT
+from uniuncer_mini.evaluation import navhard, two_stage
+from uniuncer_mini.evaluation.epdms import SUB_METRICS
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.scenario import CURRENT
 
 
 @pytest.fixture(scope="module")

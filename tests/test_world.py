@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uniuncer_mini.baselines import world_statistics
-from uniuncer_mini.config import ConfigError, WorldConfig
+from uniuncer_mini.evaluation.metrics import world_statistics
 from uniuncer_mini.geometry import box_to_vertices, ego_box_corners, points_in_any_polygon, trajectory_collisions
-from uniuncer_mini.observe import driving_command
-from uniuncer_mini import world
+from uniuncer_mini.world.config import ConfigError, WorldConfig
+from uniuncer_mini.world import dataset as world
+from uniuncer_mini.world.observe import driving_command
 
 
 def test_same_seed_same_arrays_other_seed_other_scenes():
@@ -132,7 +132,7 @@ def test_unknown_config_key_is_refused():
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "uniuncer_mini.world", *args], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run([sys.executable, "-m", "uniuncer_mini.world.dataset", *args], capture_output=True, text=True, cwd=cwd)
 
 
 @pytest.mark.parametrize("args,fragment", [

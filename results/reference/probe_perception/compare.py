@@ -3,10 +3,14 @@ bootstrap change vs the reference baseline and vs the ego-status MLP, and percep
 
     python results/reference/probe_perception/compare.py [SEED]
 """
-import json, sys
+import json
+import sys
 from pathlib import Path
+
 import numpy as np
-from uniuncer_mini.tables import per_scene_averages, paired_bootstrap
+
+from uniuncer_mini.evaluation.tables import paired_bootstrap, per_scene_averages
+
 ref = Path("results/reference/main/runs")
 seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
 rows = {name: ref / f"{name}__seed{seed}" for name in ("ego_mlp", "gt_perception", "baseline")}

@@ -13,16 +13,20 @@ VARIANT is a "+"-joined list of what the truth replaces ("decoded": nothing, the
   vertices  matched map elements and agents get their true vertices (map_vertices, agent_vertices:
             of one branch only)
 Writes results/reference/probe_perception/<run>_deficit_<variant>/ (metrics.json, per_scene.npz)."""
-import sys, time
+import sys
+import time
 from pathlib import Path
-import numpy as np, torch
-from uniuncer_mini.run import load_model, datasets, evaluate_hard
-from uniuncer_mini.evaluate import evaluate
-from uniuncer_mini.matching import gather_matched
-from uniuncer_mini.model import make_planner
-from uniuncer_mini.planner import AGENT_CLASSES, MAP_CLASSES, one_hot_prob
-from uniuncer_mini.train import train
+
+import numpy as np
+import torch
+
+from uniuncer_mini.evaluation.evaluate import evaluate
+from uniuncer_mini.experiment.run import datasets, evaluate_hard, load_model
+from uniuncer_mini.experiment.train import train
 from uniuncer_mini.files import write_json
+from uniuncer_mini.models.matching import gather_matched
+from uniuncer_mini.models.model import make_planner
+from uniuncer_mini.models.planner import AGENT_CLASSES, MAP_CLASSES, one_hot_prob
 
 PARTS = ("classes", "velocity", "vertices", "map_vertices", "agent_vertices")
 run, variant = Path(sys.argv[1]), sys.argv[2]

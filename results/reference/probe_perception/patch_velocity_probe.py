@@ -8,12 +8,16 @@ FRAMES: 3 (t0, t-1, t-2: what the model's motion patch sees) or 4 (also t-3); PA
 side; RESOLUTION: metres per patch pixel; --keypoints adds spatial-softmax keypoints at full
 resolution (sub-pixel positions) to the strided features. Prints the mean error norm (m/s) over
 all agents, cars, and agents faster than 3 m/s."""
-import math, sys, time
+import math
+import sys
+import time
+
 import torch
 from torch import nn
-from uniuncer_mini.model import BEV_CENTRE, BEV_HALF
-from uniuncer_mini.run import datasets
-from uniuncer_mini.runconfig import RunConfig
+
+from uniuncer_mini.experiment.run import datasets
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.models.model import BEV_CENTRE, BEV_HALF
 
 frames, patch, resolution, scenes, epochs = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 keypoints = "--keypoints" in sys.argv

@@ -7,14 +7,20 @@ VARIANT: as_is (a control: the same inputs, another initialisation), no_queries 
 queries), no_temporal (no temporal features), no_queries_no_temporal (the decoded elements only,
 what an instrument row reads; planner_reads="decoded" trains a model that way from the start).
 Writes results/reference/probe_perception/<run>_<variant>/ (metrics.json, per_scene.npz)."""
-import json, sys, time
+import json
+import sys
+import time
 from pathlib import Path
-import numpy as np, torch
-from uniuncer_mini.run import load_model, datasets, evaluate_hard
-from uniuncer_mini.evaluate import evaluate
-from uniuncer_mini.model import make_planner
-from uniuncer_mini.train import train
+
+import numpy as np
+import torch
+
+from uniuncer_mini.evaluation.evaluate import evaluate
+from uniuncer_mini.experiment.run import datasets, evaluate_hard, load_model
+from uniuncer_mini.experiment.train import train
 from uniuncer_mini.files import write_json
+from uniuncer_mini.models.model import make_planner
+
 run, variant = Path(sys.argv[1]), sys.argv[2]
 torch.set_num_threads(1)
 cfg, model = load_model(run, "last.pt")          # perception is frozen in stage 2: last.pt holds stage 1's

@@ -11,12 +11,16 @@ on moving cars (speed > 3 m/s) of the paper preset's test scenes, against the le
 - the learned model (RUN_FOLDER, default the reference baseline of seed 0): its velocity head on
   the agents it matched within 1 m, by speed.
 Mean norm of the error (m/s); writes velocity_floor.json beside this file."""
-import json, sys
+import json
+import sys
 from pathlib import Path
-import numpy as np, torch
-from uniuncer_mini.matching import gather_matched
-from uniuncer_mini.run import load_model, test_split
-from uniuncer_mini.train import to_batch
+
+import numpy as np
+import torch
+
+from uniuncer_mini.experiment.run import load_model, test_split
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.matching import gather_matched
 
 run = Path(sys.argv[1] if len(sys.argv) > 1 else "results/reference/main/runs/baseline__seed0")
 torch.set_num_threads(1)

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import NEXT_CORNER, segments_cross, vector_lengths
 from .config import WorldConfig
-from .geometry import NEXT_CORNER, segments_cross, vector_lengths
 
 CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import box_corners, points_in_any_polygon, polygons_overlap, polyline_lengths, wrap_angle
+from ..geometry import box_corners, points_in_any_polygon, polygons_overlap, polyline_lengths, wrap_angle
 from .simulation import DT, HEADING, SPEED, X, Y
 
 EGO_LENGTH, EGO_WIDTH = 5.176, 2.297      # m, nuPlan's vehicle

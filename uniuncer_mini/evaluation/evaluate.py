@@ -7,12 +7,11 @@ import time
 import numpy as np
 import torch
 
-from . import laplace
-from .baselines import constant_velocity
-from .matching import gather_matched
+from ..models import laplace
+from ..models.interface import predict_plans, to_batch
+from ..models.matching import gather_matched
+from ..models.planner import AGENT_CLASSES, MAP_CLASSES
 from .metrics import detection_quality, per_scene_planning, planning_metrics
-from .planner import AGENT_CLASSES, MAP_CLASSES
-from .train import predict_plans, to_batch
 
 
 @torch.no_grad()
@@ -73,7 +72,7 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
     """Parameters (millions) and frames per second at batch 1 (median latency over `repeats`)."""
     model.eval()
     params = sum(p.numel() for p in model.parameters())
-    if getattr(model, "perceives", False) and model.cfg.uncertainty_source == "predicted":
+    if model.perceives and model.cfg.uncertainty_source == "predicted":
         batch = {k: v for k, v in to_batch(data, slice(0, 1)).items() if k in ("raster", "ego_status")}
     else:
         batch = to_batch(data, slice(0, 1))  # oracle uncertainty and instruments read the dataset
@@ -87,18 +86,15 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
 
 
 def evaluate(model, data: dict, speed: bool = True) -> tuple[dict, dict]:
-    """(metrics, per-scene arrays) of a trained model, or of model=None for constant velocity;
-    speed: also its parameters and frames per second."""
-    outputs = model_outputs(model, data) if getattr(model, "perceives", False) else None
-    if outputs is not None:
-        plans = outputs["plan"]
-    else:
-        plans = constant_velocity(data["ego_status"]) if model is None else predict_plans(model, data)
+    """(metrics, per-scene arrays) of a trained planner (models.interface); speed: also its
+    parameters and frames per second."""
+    outputs = model_outputs(model, data) if model.perceives else None
+    plans = predict_plans(model, data) if outputs is None else outputs["plan"]
     per_scene = per_scene_planning(plans, data)
     metrics = planning_metrics(per_scene)
     if outputs is not None:
         metrics.update(perception_metrics(outputs))
     if speed:
-        metrics.update(efficiency(model, data) if model is not None else {"params_m": 0.0})
+        metrics.update(efficiency(model, data))
     per_scene["plan"] = plans.astype(np.float32)
     return metrics, per_scene

@@ -18,11 +18,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .baselines import HORIZONS
-from .files import atomic_write
-from .metrics import HARD_PREFIX
+from ..files import atomic_write
+from .metrics import HARD_PREFIX, HORIZONS
 
-PAPER_DIR = Path(__file__).resolve().parent.parent / "results" / "paper"
+PAPER_DIR = Path(__file__).resolve().parents[2] / "results" / "paper"
 HORIZON_NAMES = ("1s", "2s", "3s", "avg")
 FLAG_COLUMNS = {"s_uncer": "S-Uncer", "d_uncer": "D-Uncer", "uncer_gate": "Uncer-Gate"}
 UNCERTAINTY = ("nll", "crps", "cov50", "cov90", "miscal", "spearman")

@@ -1,13 +1,10 @@
-"""Planners that cost nothing, and the world statistics built on them."""
+"""The planners that need no perception: constant velocity and the ego-status MLP."""
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from .config import LAYOUTS
-from .observe import COMMANDS, N_FUT
-
-HORIZONS = (2, 4, 6)  # future steps at 1 s, 2 s, 3 s (2 Hz)
+from ..world.observe import COMMANDS, N_FUT
 
 
 def constant_velocity(ego_status, horizon: int = N_FUT):
@@ -19,34 +16,33 @@ def constant_velocity(ego_status, horizon: int = N_FUT):
     return ego_status[:, -1, None, 4:6] * t[None, :, None]
 
 
-def l2_per_step(plan: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """(N, T) Euclidean distance between planned and true waypoints."""
-    return np.linalg.norm(plan[..., :2] - gt[..., :2], axis=-1)
+class ConstantVelocity(torch.nn.Module):
+    """constant_velocity as a planner (models.interface): the same plan for every command, nothing
+    to train."""
+    perceives = False
 
+    def __init__(self, horizon: int = N_FUT):
+        super().__init__()
+        self.horizon = horizon
 
-def stp3(per_step: np.ndarray) -> dict:
-    """ST-P3 convention: the value at t is the mean over the steps up to t, "avg" the mean of those at
-    1/2/3 s. per_step: (T,) already averaged over scenes."""
-    out = {f"{h // 2}s": float(np.mean(per_step[:h])) for h in HORIZONS}
-    out["avg"] = float(np.mean([out["1s"], out["2s"], out["3s"]]))
-    return out
+    @staticmethod
+    def planner_inputs(batch: dict) -> dict:
+        return {"ego_status": batch["ego_status"]}
 
+    def forward(self, batch: dict) -> dict:
+        inputs = self.planner_inputs(batch)
+        plan = constant_velocity(inputs["ego_status"].double(), self.horizon)  # float64, as from numpy
+        trajectories = plan[:, None, None].expand(-1, len(COMMANDS), 1, -1, -1)
+        return {"trajectories": trajectories, "mode_logits": torch.zeros(trajectories.shape[:3]),
+                "planner_inputs": inputs}
 
-def world_statistics(data: dict) -> dict:
-    """Layout and command mix, how often the expert departs from constant velocity, and the
-    constant-velocity L2 (ST-P3 and per-step)."""
-    cv = constant_velocity(data["ego_status"])
-    l2 = l2_per_step(cv, data["ego_future"])
-    n = len(l2)
-    mean_step = l2.mean(axis=0)
-    return {
-        "scenes": n,
-        "layout_share": {name: float(np.mean(data["layout"] == k)) for k, name in enumerate(LAYOUTS)},
-        "command_share": {name: float(np.mean(data["command"] == k)) for k, name in enumerate(COMMANDS)},
-        "departs_from_cv_share": float(np.mean(l2[:, -1] > 1.0)),
-        "cv_l2_stp3": stp3(mean_step),
-        "cv_l2_step": {f"{h // 2}s": float(mean_step[h - 1]) for h in HORIZONS},
-    }
+    @staticmethod
+    def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
+        return out["trajectories"][torch.arange(len(command)), command.long(), 0]
+
+    @staticmethod
+    def loss_terms(out: dict, batch: dict) -> dict:
+        return {}
 
 
 class EgoMLP(torch.nn.Module):
@@ -66,9 +62,7 @@ class EgoMLP(torch.nn.Module):
         inputs = self.planner_inputs(batch)
         return {**self.planner(**inputs), "planner_inputs": inputs}
 
-    @staticmethod
-    def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
-        return out["trajectories"][torch.arange(len(command)), command.long(), 0]
+    select_plan = staticmethod(ConstantVelocity.select_plan)
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         plan = self.select_plan(out, batch["command"])

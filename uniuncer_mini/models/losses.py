@@ -82,10 +82,13 @@ def losses(model, out: dict, batch: dict) -> dict:
 def planning_terms(anchors: torch.Tensor, out: dict, batch: dict) -> dict:
     """Winner-takes-all L1 on the mode of the expert's command nearest the expert, and mode
     classification: the whole loss of a planner without perception heads; of an ensemble
-    (planner.PlannerEnsemble), the mean of its members' terms."""
+    (planner.PlannerEnsemble), the mean of its members' terms; of a cascade, the sum of its layers'."""
     if "members" in out:
         terms = [planning_terms(anchors, member, batch) for member in out["members"]]
         return {name: sum(t[name] for t in terms) / len(terms) for name in terms[0]}
+    if "layers" in out:  # a cascade (diffusion.DiffusionPlanner): every layer is supervised, the terms summed
+        terms = [planning_terms(anchors, layer | {"prior": out["prior"]}, batch) for layer in out["layers"]]
+        return {name: sum(t[name] for t in terms) for name in terms[0]}
     command = batch["command"].long()
     best = planning_target_mode(out, anchors, command, batch["ego_future"])
     i = torch.arange(len(command))

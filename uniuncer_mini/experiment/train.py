@@ -11,21 +11,12 @@ import torch
 from scipy.cluster.vq import kmeans2
 from tqdm.auto import tqdm
 
-from .baselines import constant_velocity
-from .files import atomic_write
-from .losses import check_finite
-from .metrics import per_scene_planning, planning_metrics
-from .observe import COMMANDS
-
-BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
-              "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity")
-
-
-def to_batch(data: dict, index, device: str = "cpu") -> dict:
-    """Torch tensors of the scenes `index`: the raster as float in [0, 1], the rest as stored."""
-    batch = {k: torch.as_tensor(np.asarray(data[k][index])) for k in BATCH_KEYS}
-    batch["raster"] = batch["raster"].float() / 255.0
-    return {k: v.to(device) for k, v in batch.items()}
+from ..evaluation.metrics import per_scene_planning, planning_metrics
+from ..files import atomic_write
+from ..models.baselines import constant_velocity
+from ..models.interface import predict_plans, to_batch
+from ..models.losses import check_finite
+from ..world.observe import COMMANDS
 
 
 def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
@@ -45,15 +36,14 @@ def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     return torch.tensor(np.stack(out), dtype=torch.float32)
 
 
-@torch.no_grad()
-def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") -> np.ndarray:
-    """(N, 6, 2) plans for the expert's command of every scene."""
-    model.eval()
-    plans = []
-    for start in range(0, len(data["raster"]), batch_size):
-        batch = to_batch(data, slice(start, start + batch_size), device)
-        plans.append(model.select_plan(model(batch), batch["command"]).cpu().numpy())
-    return np.concatenate(plans)
+def trajectory_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
+    """(3, k, T, 2) anchors of a planner that denoises whole trajectories (diffusion.DiffusionPlanner):
+    k-means of the training experts' trajectories (DiffusionDrive's recipe), the same k for every
+    command."""
+    trajs = data["ego_future"][..., :2].reshape(len(data["ego_future"]), -1).astype(np.float64)
+    centroids, _ = kmeans2(trajs, k, minit="++", seed=np.random.default_rng(seed))
+    anchors = torch.tensor(centroids.reshape(k, -1, 2), dtype=torch.float32)
+    return anchors.expand(len(COMMANDS), -1, -1, -1).clone()
 
 
 def validation_l2(model, data: dict, device: str) -> float:

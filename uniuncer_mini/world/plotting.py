@@ -5,8 +5,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ..geometry import box_corners, ego_box_corners
 from .config import LAYOUTS, WorldConfig
-from .geometry import box_corners, ego_box_corners
 from .observe import COMMANDS
 from .roads import MAP_CLASSES
 from .scenario import AGENT_CLASSES, EVENTS

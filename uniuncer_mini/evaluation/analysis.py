@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import laplace
-from .matching import gather_matched
-from .scenario import EVENTS
-from .train import to_batch
+from ..models import laplace
+from ..models.interface import to_batch
+from ..models.matching import gather_matched
+from ..world.scenario import EVENTS
 
 # why a vertex is noisier than its range alone makes it, per branch (the world's flags, sensor.py)
 CAUSES = {"map": ("worn paint", "occluded"), "agent": ("stage2 artefact", "occluded", "far side")}

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame,
+                        wrap_angle)
 from .config import WorldConfig
-from .geometry import NEXT_CORNER, box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame, wrap_angle
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
 from .sensor import CHANNELS, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn

@@ -1,6 +1,6 @@
 """Datasets of the synthetic world: generation (parallel, deterministic), the cache, the CLI.
 
-    python -m uniuncer_mini.world --scenes 1000 --seed 0 --split stage1 --out data.npz --plot data.png
+    python -m uniuncer_mini.world.dataset --scenes 1000 --seed 0 --split stage1 --out data.npz --plot data.png
 
 Scene i of a dataset is generated from the random stream (seed, split, i), so a dataset does not
 depend on how many workers made it, and the first k scenes of a larger dataset are the k scenes
@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..files import atomic_write
 from .config import SPLITS, ConfigError, WorldConfig
-from .files import atomic_write
 from .observe import observe
 from .scenario import build_scenes
 
@@ -124,7 +124,7 @@ def load(path) -> tuple[dict, dict]:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("UNIUNCER_CACHE", Path(__file__).resolve().parent.parent / ".cache" / "worlds"))
+    return Path(os.environ.get("UNIUNCER_CACHE", Path(__file__).resolve().parents[2] / ".cache" / "worlds"))
 
 
 def dataset(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", progress: bool = True) -> dict:
@@ -147,7 +147,7 @@ def first_scenes(data: dict, k: int) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.world", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.world.dataset", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, required=True, help="number of scenes to generate (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the dataset (default 0)")

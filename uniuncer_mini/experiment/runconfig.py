@@ -11,14 +11,16 @@ import types
 import typing
 from dataclasses import dataclass, field
 
-from .config import ConfigError, WorldConfig
-from .fusion import FUSION_INPUTS
-from .gate import GATE_TARGETS
-from .laplace import SCALE_ACTIVATIONS
-from .model import PLANNER_READS, ModelConfig
-from .planner import PERCEPTION_SOURCES
+from ..models.fusion import FUSION_INPUTS
+from ..models.gate import GATE_TARGETS
+from ..models.laplace import SCALE_ACTIVATIONS
+from ..models.model import PLANNER_READS, ModelConfig
+from ..models.planner import PERCEPTION_SOURCES
+from ..world.config import ConfigError, WorldConfig
 
-PLANNERS = ("sparsedrive", "constant_velocity", "ego_mlp")
+PLANNERS = ("sparsedrive", "diffusiondrive", "constant_velocity", "ego_mlp")
+LEARNED_PLANNERS = PLANNERS[:2]  # planners that read perception (the model's, or an instrument row's)
+DIFFUSION_STATUS = ("current", "history")
 DYNAMIC_VERTICES = ("corners_centre", "centre")
 UNCERTAINTY_SOURCES = ("predicted", "oracle")
 DEVICES = ("cpu", "cuda")
@@ -35,7 +37,7 @@ PRESETS = {
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
-           "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "preset": tuple(PRESETS), "device": DEVICES}
+           "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES}
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,10 @@ class RunConfig:
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements
-    planner: str = "sparsedrive"     # "sparsedrive" (the model), or the reference planners "constant_velocity", "ego_mlp"
+    planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
+                                     # planner), or the reference planners "constant_velocity", "ego_mlp"
+    diffusion_status: str = "current"  # diffusiondrive: the ego status it reads, the "current" frame (DiffusionDrive)
+                                       # or the 4-frame "history" (what the ego-status gate weighs)
     perception: str = "learned"      # what the planner reads: "learned" (BEV decoders), or an instrument row's
                                      # "ground_truth" / "sensor" (rendered vertices; s_uncer, d_uncer: + true b)
     planner_reads: str = "all"       # learned perception: "all" (decoded elements, decoder queries, temporal features)
@@ -156,12 +161,21 @@ def validate(cfg: RunConfig) -> None:
     if cfg.uncertainty_source == "oracle" and not (cfg.s_uncer or cfg.d_uncer):
         _fail("uncertainty_source", "'oracle' feeds the fusion module, which needs s_uncer or d_uncer")
     if cfg.planner != "sparsedrive" and cfg.planner_ensemble != 1:
-        _fail("planner_ensemble", f"the reference planner {cfg.planner!r} is a single planner; leave it at 1")
-    if cfg.planner != "sparsedrive" and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
+        _fail("planner_ensemble", f"planner {cfg.planner!r} is a single planner; leave it at 1")
+    if cfg.planner not in LEARNED_PLANNERS and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
         _fail("planner", f"the reference planner {cfg.planner!r} has no uncertainty modules; unset the flags")
+    if cfg.planner == "diffusiondrive":
+        if cfg.s_uncer:
+            _fail("s_uncer", "UniUncer on DiffusionDrive has D-Uncer and the ego-status gate only (paper Sec. 4)")
+        if cfg.uncer_gate and (cfg.gate_target != "ego" or cfg.diffusion_status != "history"):
+            _fail("gate_target", "the gate of diffusiondrive weighs the ego-status history: set gate_target='ego' "
+                                 "and diffusion_status='history'")
+    elif cfg.diffusion_status != "current":
+        _fail("diffusion_status", f"chooses what the diffusiondrive planner reads; planner is {cfg.planner!r}")
     if cfg.perception != "learned":
-        if cfg.planner != "sparsedrive":
-            _fail("perception", f"{cfg.perception!r} feeds the model's planner; planner must be 'sparsedrive'")
+        if cfg.planner not in LEARNED_PLANNERS:
+            _fail("perception", f"{cfg.perception!r} feeds a perception-based planner; planner must be one of "
+                                f"{LEARNED_PLANNERS}")
         if cfg.perception == "ground_truth" and (cfg.s_uncer or cfg.d_uncer):
             _fail("perception", "'ground_truth' has no noise to fuse; s_uncer and d_uncer need 'sensor' (true b)")
         if cfg.uncertainty_source != "predicted":

@@ -1,6 +1,6 @@
 """One experiment: RunConfig -> world datasets -> train -> evaluate -> metrics.json.
 
-    python -m uniuncer_mini.run --preset quick --seed 0 --s-uncer --d-uncer --uncer-gate --out results/runs/full
+    python -m uniuncer_mini.experiment.run --preset quick --seed 0 --s-uncer --d-uncer --uncer-gate --out results/runs/full
 
 The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, per_scene.npz
 (per test scene and step: L2, collisions, the plan; the same with the prefix hard_ for the hard
@@ -19,16 +19,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .baselines import EgoMLP
-from .config import ConfigError
-from .evaluate import evaluate
-from .files import atomic_write, write_json
-from .losses import NonFiniteLoss
-from .metrics import HARD_PREFIX
-from .model import InstrumentPlanner, MiniSparseDrive
+from ..evaluation.evaluate import evaluate
+from ..evaluation.metrics import HARD_PREFIX
+from ..files import atomic_write, write_json
+from ..models.baselines import ConstantVelocity, EgoMLP
+from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
+from ..models.losses import NonFiniteLoss
+from ..models.model import InstrumentPlanner, MiniSparseDrive
+from ..world.config import ConfigError
+from ..world.dataset import dataset
 from .runconfig import CHOICES, RunConfig
-from .train import planning_anchors, train
-from .world import dataset
+from .train import planning_anchors, train, trajectory_anchors
 
 STALE = ("metrics.json", "per_scene.npz", "log.csv", "last.pt", "best.pt")
 
@@ -64,30 +65,30 @@ def hard_split(cfg: RunConfig, progress: bool = True) -> dict:
     return dataset(cfg.world_config(), cfg.resolved("test_scenes"), cfg.data_seed + 3, "stage2", progress=progress)
 
 
-def model_class(cfg: RunConfig):
-    if cfg.planner == "ego_mlp":
-        return EgoMLP
-    return MiniSparseDrive if cfg.perception == "learned" else InstrumentPlanner
-
-
-def build_model(cfg: RunConfig, train_data: dict):
+def build_model(cfg: RunConfig, train_data: dict | None = None, anchors: torch.Tensor | None = None):
+    """The run's planner (models.interface), untrained; the model's planners need their
+    planning anchors: from train_data, or given (a checkpoint's shape)."""
+    if cfg.planner == "constant_velocity":
+        return ConstantVelocity()
     if cfg.planner == "ego_mlp":
         return EgoMLP()
-    anchors = planning_anchors(train_data, cfg.model_config().modes, cfg.seed)
-    return model_class(cfg)(cfg.model_config(), anchors)
+    if anchors is None and cfg.planner == "diffusiondrive":
+        anchors = trajectory_anchors(train_data, DIFFUSION_ANCHORS, cfg.seed)
+    elif anchors is None:
+        anchors = planning_anchors(train_data, cfg.model_config().modes, cfg.seed)
+    perception_model = MiniSparseDrive if cfg.perception == "learned" else InstrumentPlanner
+    return perception_model(cfg.model_config(), anchors)
 
 
 def load_model(run_dir, checkpoint: str = "best.pt"):
-    """(RunConfig, trained model in eval mode) of a finished run folder."""
+    """(RunConfig, trained planner in eval mode) of a finished run folder."""
     run_dir = Path(run_dir)
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
-    if cfg.planner == "constant_velocity":
-        raise ConfigError(f"{run_dir}: a constant-velocity run has no model")
+    if cfg.planner == "constant_velocity":  # nothing was trained, so nothing was saved
+        return cfg, build_model(cfg).eval()
     state = torch.load(run_dir / checkpoint, map_location="cpu")["model"]
-    if cfg.planner == "ego_mlp":
-        model = EgoMLP()
-    else:
-        model = model_class(cfg)(cfg.model_config(), torch.zeros_like(state["planner.anchors"]))
+    anchors = torch.zeros_like(state["planner.anchors"]) if "planner.anchors" in state else None
+    model = build_model(cfg, anchors=anchors)
     model.load_state_dict(state)
     return cfg, model.eval()
 
@@ -108,10 +109,9 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     t_start = time.perf_counter()
     data = datasets(cfg, progress)
     t_data = time.perf_counter()
-    model, summary = None, {}
-    if cfg.planner != "constant_velocity":
-        torch.manual_seed(cfg.seed)
-        model = build_model(cfg, data["train"]).to(cfg.device)
+    torch.manual_seed(cfg.seed)
+    model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
+    if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
                         data["planner"])
     t_train = time.perf_counter()
@@ -146,7 +146,7 @@ def score_hard_split(run_dir) -> dict:
     run_dir = Path(run_dir)
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    model = None if cfg.planner == "constant_velocity" else load_model(run_dir)[1]
+    model = load_model(run_dir)[1]
     hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False))
     with np.load(run_dir / "per_scene.npz") as z:
         arrays = {k: z[k] for k in z.files} | hard_per_scene
@@ -156,7 +156,7 @@ def score_hard_split(run_dir) -> dict:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m uniuncer_mini.run", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m uniuncer_mini.experiment.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=CHOICES["preset"], help="data size and schedule (default quick)")
     p.add_argument("--seed", type=int, help="model initialisation and batch order (default 0)")
@@ -166,7 +166,7 @@ def _parser() -> argparse.ArgumentParser:
                         ("--uncer-gate", "uncertainty-aware gate")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "uncertainty_source",
-                 "planner", "perception", "planner_reads", "device"):
+                 "planner", "perception", "planner_reads", "diffusion_status", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
     for name in ("data_seed", "threads", "modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",

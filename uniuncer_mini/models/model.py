@@ -17,10 +17,8 @@ temporal features): what an instrument row reads, from the model's own perceptio
 
 The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`, the gate
 `gate.UncertaintyGate`, the planner `planner.Planner`; with all three flags off this is the
-deterministic baseline, otherwise the same network. Every planner (MiniSparseDrive,
-InstrumentPlanner, baselines.EgoMLP) answers forward(batch) -> out (with out["planner_inputs"]),
-planner_inputs(batch), select_plan(out, command), loss_terms(out, batch), and has a `planner`
-module with its planning_loss(out, batch), so training and evaluation never ask which one it is.
+deterministic baseline, otherwise the same network. Both planners here answer the common
+interface of `interface`, as the baselines do.
 """
 from __future__ import annotations
 
@@ -30,10 +28,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..world.observe import N_HIST
+from .diffusion import DiffusionPlanner
 from .laplace import LaplaceHead
 from .losses import losses, planning_terms
 from .matching import gather_matched, match
-from .observe import N_HIST
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
                       PlannerEnsemble, dataset_perception, decoder, select_plan)
 
@@ -44,6 +43,7 @@ BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
 PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
+DIFFUSION_LAYERS = 2                                # cascade layers of the DiffusionPlanner (DiffusionDrive: 2)
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,8 @@ class ModelConfig:
     agent_queries: int = 20            # agent queries
     modes: int = 6                     # planning modes K per command
     planner_ensemble: int = 1          # planners from their own initialisations; >1: the plan is their mean
+    planner: str = "sparsedrive"       # "sparsedrive" (planner.Planner) or "diffusiondrive" (diffusion.DiffusionPlanner)
+    diffusion_status: str = "current"  # DiffusionPlanner's ego status: "current" frame (DiffusionDrive) or 4-frame "history"
 
 
 def box_vertices(box: torch.Tensor) -> torch.Tensor:
@@ -83,8 +85,14 @@ def box_vertices(box: torch.Tensor) -> torch.Tensor:
     return torch.cat([corners, torch.stack([x, y], -1)[..., None, :]], -2)
 
 
-def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool) -> Planner | PlannerEnsemble:
+def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: bool = False) -> nn.Module:
+    """The planner cfg names; temporal: it reads temporal features (Planner); bev: it samples the
+    BEV features (DiffusionPlanner)."""
     branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
+    if cfg.planner == "diffusiondrive":
+        return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, DIFFUSION_LAYERS, branches, cfg.fusion_input,
+                                cfg.uncer_gate, cfg.gate_bias, cfg.diffusion_status == "history",
+                                (BEV_CENTRE, BEV_HALF) if bev else None)
     members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
                        cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
                for _ in range(cfg.planner_ensemble)]
@@ -213,7 +221,8 @@ class MiniSparseDrive(PlanningModel):
         d = cfg.d_model
         self.encoder = BEVEncoder(len(CURRENT_CHANNELS), d, (48, 96), grid=8, refine=1)
         reads_all = cfg.planner_reads == "all"
-        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_all else None
+        self.reads_bev = cfg.planner == "diffusiondrive"   # DiffusionDrive samples the BEV, it has no temporal features
+        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_all and not self.reads_bev else None
         # perception: queries -> decoders -> class and Laplace heads
         self.map_query = nn.Parameter(torch.randn(cfg.map_queries, d) * 0.02)
         self.agent_proposals = AgentProposals(96, d, 16, cfg.agent_queries)
@@ -227,7 +236,7 @@ class MiniSparseDrive(PlanningModel):
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
         self.agent_velocity = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, 2))
-        self.planner = make_planner(cfg, anchors, temporal=reads_all)
+        self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
 
     # --- perception -----------------------------------------------------------------------------
     def _perceive(self, raster):
@@ -247,7 +256,8 @@ class MiniSparseDrive(PlanningModel):
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
-                "agent_velocity": velocity, "objectness": objectness}
+                "agent_velocity": velocity, "objectness": objectness,
+                "bev": tokens.transpose(1, 2).unflatten(-1, (self.encoder.grid, self.encoder.grid))}  # (B, d, 8, 8)
 
     def _temporal(self, raster):
         B = len(raster)
@@ -286,8 +296,10 @@ class MiniSparseDrive(PlanningModel):
             out = self._perceive(batch["raster"])
             if self.cfg.uncertainty_source == "oracle":
                 self._match(out, batch)
-        return {"perception": self.perception(out, batch), "ego_status": batch["ego_status"],
-                "temporal": self._temporal(batch["raster"]) if self.temporal_encoder is not None else None}
+        inputs = {"perception": self.perception(out, batch), "ego_status": batch["ego_status"]}
+        if self.reads_bev:
+            return inputs | {"bev": out["bev"]}
+        return inputs | {"temporal": self._temporal(batch["raster"]) if self.temporal_encoder is not None else None}
 
     def _match(self, out: dict, batch: dict):
         if "map_class" not in batch:

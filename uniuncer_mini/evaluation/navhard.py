@@ -20,15 +20,15 @@ import dataclasses
 
 import numpy as np
 
-from .config import WorldConfig
-from .geometry import from_frame, to_frame, wrap_angle
-from .observe import observe
-from .roads import LANE_WIDTH, left_normals
-from .scenario import AGENT_CLASSES, CURRENT, RawScene, agent_records, build_scenes
+from ..geometry import from_frame, to_frame, wrap_angle
+from ..world.config import WorldConfig
+from ..world.dataset import stack
+from ..world.observe import observe
+from ..world.roads import LANE_WIDTH, left_normals
+from ..world.scenario import AGENT_CLASSES, CURRENT, RawScene, agent_records, build_scenes
+from ..world.traffic import simulate as run_traffic
 from .scorer import CYCLIST, PEDESTRIAN, REAR_AXLE_TO_CENTRE, STATIC, VEHICLE, ScoringScene, sub_metrics
 from .simulation import DT, HEADING, SPEED, X, Y, simulate
-from .traffic import simulate as run_traffic
-from .world import stack
 
 HISTORY, FUTURE = CURRENT + 2, 8    # records up to t = 0 (one more than a scene: the companion's history)
 RECORD_DT = 0.5                     # s between records

@@ -11,7 +11,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .geometry import densify, polyline_lengths, vector_lengths
+from ..geometry import densify, polyline_lengths, vector_lengths
 
 LANE_WIDTH = 3.5
 REACH = 120.0  # roads run this far (m) from the layout's origin; the ego starts near it

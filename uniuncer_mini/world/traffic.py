@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import polyline_lengths, vector_lengths
+from ..geometry import polyline_lengths, vector_lengths
 
 DT = 0.5                  # simulation step (s)
 RECORD_EVERY = 1          # record every step: 2 Hz

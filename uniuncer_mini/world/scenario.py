@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
 from .config import LAYOUTS, WorldConfig
-from .geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
 from .roads import BUILDERS, LANE_WIDTH, RoadMap
-from .traffic import (CLASS_SIZE, DT, N_RECORDS, PATH_STEP, Traffic, Vehicle, Walker, build_path,
-                      lane_change_path, simulate)
+from .traffic import (CLASS_SIZE, DT, N_RECORDS, PATH_STEP, Traffic, Vehicle, Walker, build_path, lane_change_path,
+                      simulate)
 
 CURRENT = 3               # index of the current frame among the records (history = CURRENT + 1 records)
 EVENTS = ("none", "brake", "cut_in", "pedestrian", "light")

@@ -23,10 +23,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..world.observe import N_HIST
 from .baselines import constant_velocity
 from .fusion import UncertaintyFusion
 from .gate import UncertaintyGate
-from .observe import N_HIST
 
 MAP_CLASSES, AGENT_CLASSES = 4, 5
 N_MAP_POINTS, N_BOX_VERTICES = 20, 5
@@ -66,27 +66,16 @@ def dataset_perception(batch: dict, source: str, with_scale: bool = False) -> di
     return out
 
 
-class Planner(nn.Module):
-    def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
-                 fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate_target: str | None = None,
-                 gate_bias: float = 0.0, temporal: bool = True):
-        """anchors: (3 commands, K, T, 2) k-means of how training experts depart from constant
-        velocity (train.planning_anchors; T waypoints at 2 Hz: the plans' horizon); fusion_branches: "map", "agent" (s_uncer, d_uncer);
-        gate_target: None (no gate), "temporal" or "ego"; temporal: the planner gets temporal features."""
+class TokenPlanner(nn.Module):
+    """What every perception-based planner shares: one token per map and agent element, fused
+    with its b where the planner has the fusion module, and an always-attendable empty token."""
+
+    def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_input: str):
         super().__init__()
         self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
         self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
         self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
         self.fusion = UncertaintyFusion(d, fusion_branches, heads, fusion_input) if fusion_branches else None
-        self.gate = UncertaintyGate(d, N_HIST, gate_target, STATUS_FEATURES, gate_bias) if gate_target else None
-        self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02) if temporal else None
-        self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
-        self.ego_status = mlp(N_HIST * STATUS_FEATURES, d)
-        self.decoder = decoder(d, heads, layers)
-        self.register_buffer("anchors", anchors.float().clone())
-        self.horizon = anchors.shape[-2]
-        self.anchor_embedding = mlp(self.horizon * 2, d)
-        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.horizon * 2 + 1))
 
     def tokens(self, p: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(map tokens, map keep mask, agent tokens, agent keep mask), fused where the planner has fusion."""
@@ -104,6 +93,25 @@ class Planner(nn.Module):
                 k = p["agent_b"].shape[-2]  # 5 vertices, or the centre only
                 agent_t = self.fusion("agent", agent_t, p["agent_vertices"][..., -k:, :], p["agent_b"], agent_keep)
         return map_t, map_keep, agent_t, agent_keep
+
+
+class Planner(TokenPlanner):
+    def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
+                 fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate_target: str | None = None,
+                 gate_bias: float = 0.0, temporal: bool = True):
+        """anchors: (3 commands, K, T, 2) k-means of how training experts depart from constant
+        velocity (train.planning_anchors; T waypoints at 2 Hz: the plans' horizon); fusion_branches: "map", "agent" (s_uncer, d_uncer);
+        gate_target: None (no gate), "temporal" or "ego"; temporal: the planner gets temporal features."""
+        super().__init__(d, heads, fusion_branches, fusion_input)
+        self.gate = UncertaintyGate(d, N_HIST, gate_target, STATUS_FEATURES, gate_bias) if gate_target else None
+        self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02) if temporal else None
+        self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
+        self.ego_status = mlp(N_HIST * STATUS_FEATURES, d)
+        self.decoder = decoder(d, heads, layers)
+        self.register_buffer("anchors", anchors.float().clone())
+        self.horizon = anchors.shape[-2]
+        self.anchor_embedding = mlp(self.horizon * 2, d)
+        self.mode_head = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.horizon * 2 + 1))
 
     def forward(self, perception: dict, ego_status: torch.Tensor, temporal: torch.Tensor | None = None) -> dict:
         """perception (module docstring), ego_status (B, 4, 8), temporal (B, N_tq, T, d) or None ->

@@ -1,8 +1,8 @@
 """The two-stage pseudo-closed-loop evaluation of a planner (REFERENCE.md section 5, a Navhard
 analogue) on the groups of `navhard`, and its table:
 
-    python -m uniuncer_mini.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
-    python -m uniuncer_mini.two_stage --groups 20 --train-groups 2000   # and trained planners (TRAINED)
+    python -m uniuncer_mini.evaluation.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
+    python -m uniuncer_mini.evaluation.two_stage --groups 20 --train-groups 2000   # and trained planners (TRAINED)
 
 Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
 sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
@@ -28,18 +28,19 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .baselines import EgoMLP, constant_velocity
-from .config import WorldConfig
+from ..experiment.train import planning_anchors, train
+from ..geometry import to_frame
+from ..models.baselines import EgoMLP, constant_velocity
+from ..models.interface import BATCH_KEYS, to_batch
+from ..models.model import InstrumentPlanner, ModelConfig
+from ..world.config import WorldConfig
+from ..world.dataset import stack
+from ..world.observe import observe
+from ..world.scenario import RawScene
 from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
-from .geometry import to_frame
-from .model import InstrumentPlanner, ModelConfig
-from .navhard import FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, route, samples, \
-    score_plan, track_plan
-from .observe import observe
-from .scenario import RawScene
+from .navhard import (FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, route, samples,
+                      score_plan, track_plan)
 from .scorer import ego_progress
-from .train import BATCH_KEYS, planning_anchors, to_batch, train
-from .world import stack
 
 CANDIDATE_SPEEDS = (0.8, 1.0, 1.2)       # the expert's pace, scaled
 CANDIDATE_OFFSETS = (-1.0, 0.0, 1.0)     # m to the left of the expert's path, reached linearly by 4 s
@@ -218,7 +219,7 @@ def table(results: dict[str, dict], filter_variant: str = "recomputed") -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.two_stage", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m uniuncer_mini.evaluation.two_stage", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--groups", type=int, default=20,
                         help="groups of a stage-1 frame and its companion (default 20)")

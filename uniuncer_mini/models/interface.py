@@ -1,0 +1,42 @@
+"""The one interface every planner answers, and how a dataset reaches it.
+
+A planner (baselines.ConstantVelocity, baselines.EgoMLP, model.MiniSparseDrive, model.InstrumentPlanner,
+planner.PlannerEnsemble inside them) is a torch module with
+
+    perceives                       True when forward also returns perception (detections, b)
+    forward(batch) -> out           out["trajectories"] (B, 3 commands, K modes, T, 2),
+                                    out["mode_logits"] (B, 3, K), out["planner_inputs"]
+    planner_inputs(batch) -> dict   what its planner stage reads (cached when perception is frozen)
+    select_plan(out, command)       (B, T, 2): the plan for each scene's driving command
+    loss_terms(out, batch) -> dict  named scalar losses; their sum is what training minimises
+    planner                         the module the planner-only stage trains (on cached planner_inputs)
+    planning_loss(out, batch)       the planning terms alone, of planner(**planner_inputs)'s out
+
+so training (experiment.train) and evaluation (evaluation.evaluate) never ask which one it is. A
+planner with no parameters (constant velocity) is simply not trained.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
+              "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity")
+
+
+def to_batch(data: dict, index, device: str = "cpu") -> dict:
+    """Torch tensors of the scenes `index`: the raster as float in [0, 1], the rest as stored."""
+    batch = {k: torch.as_tensor(np.asarray(data[k][index])) for k in BATCH_KEYS}
+    batch["raster"] = batch["raster"].float() / 255.0
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") -> np.ndarray:
+    """(N, 6, 2) plans for the expert's command of every scene."""
+    model.eval()
+    plans = []
+    for start in range(0, len(data["raster"]), batch_size):
+        batch = to_batch(data, slice(start, start + batch_size), device)
+        plans.append(model.select_plan(model(batch), batch["command"]).cpu().numpy())
+    return np.concatenate(plans)
