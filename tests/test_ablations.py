@@ -57,6 +57,8 @@ def test_the_shipped_grids_load():
     assert {"gt_perception", "sensor_perception", "sensor_perception_b"} <= {r.name for r in main.rows}
     noise = load_grid("noise_sweep")
     assert sorted({r.config.get("world", {}).get("noise_mult", 1.0) for r in noise.rows}) == [0, 0.5, 1, 2, 4]
+    dd = load_grid("diffusiondrive")
+    assert dd.baseline.name == "diffusiondrive" and {r.config.get("planner") for r in dd.rows if not r.context} == {"diffusiondrive"}
 
 
 @pytest.mark.parametrize("text, message", [
