@@ -1,5 +1,5 @@
 """mini DiffusionDrive: the truncated-diffusion arithmetic against closed forms, the BEV sampling
-against a linear field, the cascade's loss against the terms by hand, and the anchors."""
+against a linear field, the cascade's loss against the terms by hand, the anchors, inference and training noise."""
 import numpy as np
 import pytest
 import torch
@@ -15,17 +15,16 @@ def test_the_schedule_is_scaled_linear_and_its_noise_matches_the_reference_figur
     betas = 1 - abar / torch.cat([abar.new_ones(1), abar[:-1]])
     np.testing.assert_allclose([betas[0], betas[-1]], [1e-4, 0.02], rtol=1e-9)
     np.testing.assert_allclose(betas.sqrt().numpy(), np.linspace(1e-2, np.sqrt(0.02), 1000), rtol=1e-9)
-    half_range = (D.XY_HIGH - D.XY_LOW).double() / 2
+    half_range = D.SCALE.double()
     # REFERENCE.md section 8: about 0.9 m (x) / 0.7 m (y) of noise at t = 8, 2.7 / 2.2 m at t = 49
     np.testing.assert_allclose((1 - abar[8]).sqrt() * half_range, [0.9, 0.7], atol=0.1)
     np.testing.assert_allclose((1 - abar[49]).sqrt() * half_range, [2.7, 2.2], atol=0.15)
 
 
-def test_normalisation_maps_the_odometry_range_to_plus_minus_one_and_back():
-    xy = torch.tensor([[-1.2, -20.0], [55.7, 26.0], [10.0, 1.0]])
-    z = D.normalise(xy)
-    np.testing.assert_allclose(z[:2], [[-1, -1], [1, 1]], atol=1e-6)
-    np.testing.assert_allclose(D.denormalise(z), xy, atol=1e-5)
+def test_one_diffused_unit_is_half_of_diffusiondrives_odometry_range():
+    xy = torch.tensor([[56.9 / 2, 23.0], [-10.0, 1.0]])
+    np.testing.assert_allclose(D.normalise(xy)[0], [1, 1], atol=1e-6)
+    np.testing.assert_allclose(D.denormalise(D.normalise(xy)), xy, atol=1e-5)
 
 
 @pytest.mark.parametrize("t", [0, 1, 8, 10, 49])
@@ -55,31 +54,35 @@ def test_bev_sampling_reads_a_linear_field_at_the_waypoints():
 
 def test_the_cascade_loss_is_the_sum_of_each_layers_terms_by_hand():
     g = torch.Generator().manual_seed(0)
-    anchors = torch.randn(20, 6, 2, generator=g).expand(3, -1, -1, -1)
+    anchors = torch.randn(3, 20, 6, 2, generator=g)
     future = torch.randn(5, 6, 3, generator=g)
     batch = {"command": torch.tensor([0, 1, 2, 1, 0]), "ego_future": future}
-    layers = [{"trajectories": torch.randn(5, 20, 6, 2, generator=g)[:, None].expand(-1, 3, -1, -1, -1),
-               "mode_logits": torch.randn(5, 20, generator=g)[:, None].expand(-1, 3, -1)} for _ in range(2)]
+    layers = [{"trajectories": torch.randn(5, 3, 20, 6, 2, generator=g), "mode_logits": torch.randn(5, 3, 20, generator=g)}
+              for _ in range(2)]
     out = {**layers[-1], "layers": layers, "prior": torch.zeros(5, 6, 2)}
     terms = planning_terms(anchors, out, batch)
-    best = (anchors[0][None] - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)   # nearest anchor
-    i = torch.arange(5)
-    reg = sum((layer["trajectories"][i, 0, best] - future[..., :2]).abs().mean() for layer in layers)
-    cls = sum(F.cross_entropy(layer["mode_logits"][:, 0], best) for layer in layers)
+    c, i = batch["command"], torch.arange(5)
+    best = (anchors[c] - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)   # the command's nearest anchor
+    reg = sum((layer["trajectories"][i, c, best] - future[..., :2]).abs().mean() for layer in layers)
+    cls = sum(F.cross_entropy(layer["mode_logits"][i, c], best) for layer in layers)
     np.testing.assert_allclose(float(terms["plan_reg"]), WEIGHTS["plan_reg"] * float(reg), rtol=1e-6)
     np.testing.assert_allclose(float(terms["plan_cls"]), WEIGHTS["plan_cls"] * float(cls), rtol=1e-6)
 
 
-def test_trajectory_anchors_with_as_many_anchors_as_experts_are_the_experts():
-    futures = np.random.default_rng(0).normal(size=(5, 6, 3)).astype(np.float32) * 5
-    anchors = trajectory_anchors({"ego_future": futures}, 5, seed=0)
+def test_trajectory_anchors_with_as_many_anchors_as_experts_are_their_departures_from_constant_velocity():
+    rng = np.random.default_rng(0)
+    data = {"ego_future": rng.normal(size=(5, 6, 3)).astype(np.float32) * 5,
+            "ego_status": rng.normal(size=(5, 4, 8)).astype(np.float32)}
+    anchors = trajectory_anchors(data, 5, seed=0)
     assert anchors.shape == (3, 5, 6, 2) and torch.equal(anchors[0], anchors[2])
-    found = sorted(map(tuple, anchors[0].flatten(1).numpy().round(4)))
-    np.testing.assert_allclose(found, sorted(map(tuple, futures[..., :2].reshape(5, -1).round(4))), atol=1e-3)
+    t = 0.5 * np.arange(1, 7)
+    departures = data["ego_future"][..., :2] - data["ego_status"][:, -1, None, 4:6] * t[None, :, None]
+    found = sorted(map(tuple, anchors[0].flatten(1).numpy().round(3)))
+    np.testing.assert_allclose(found, sorted(map(tuple, departures.reshape(5, -1).round(3))), atol=2e-3)
 
 
 def test_inference_is_deterministic_and_training_draws_a_timestep_below_the_truncation(monkeypatch):
-    anchors = torch.randn(20, 6, 2).expand(3, -1, -1, -1)
+    anchors = torch.randn(3, 20, 6, 2)
     planner = D.DiffusionPlanner(anchors, d=16, heads=2)
     p = {"map_points": torch.randn(2, 4, 20, 2), "map_prob": torch.full((2, 4, 5), 0.2),
          "agent_vertices": torch.randn(2, 3, 5, 2), "agent_prob": torch.full((2, 3, 6), 1 / 6),

@@ -38,10 +38,12 @@ def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
 
 def trajectory_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     """(3, k, T, 2) anchors of a planner that denoises whole trajectories (diffusion.DiffusionPlanner):
-    k-means of the training experts' trajectories (DiffusionDrive's recipe), the same k for every
-    command."""
-    trajs = data["ego_future"][..., :2].reshape(len(data["ego_future"]), -1).astype(np.float64)
-    centroids, _ = kmeans2(trajs, k, minit="++", seed=np.random.default_rng(seed))
+    k-means of how all training experts depart from constant velocity, the same k for every
+    command (DiffusionDrive has one anchor set; the command reaches it through the ego status)."""
+    horizon = data["ego_future"].shape[1]
+    residual = data["ego_future"][..., :2] - constant_velocity(data["ego_status"], horizon)
+    centroids, _ = kmeans2(residual.reshape(len(residual), -1).astype(np.float64), k, minit="++",
+                           seed=np.random.default_rng(seed))
     anchors = torch.tensor(centroids.reshape(k, -1, 2), dtype=torch.float32)
     return anchors.expand(len(COMMANDS), -1, -1, -1).clone()
 

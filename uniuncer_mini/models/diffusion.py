@@ -1,7 +1,9 @@
 """mini DiffusionDrive: a planner that denoises K trajectory anchors (truncated diffusion,
 REFERENCE.md section 8), on the same perception tokens as planner.Planner.
 
-    anchors (K, T, 2): k-means of the training experts' trajectories (train.trajectory_anchors)
+    anchors (K, T, 2): k-means of how all training experts depart from constant-velocity
+               extrapolation of the ego status (train.trajectory_anchors); the diffusion runs on
+               that departure, in metres / SCALE, and every trajectory is the kinematic prior plus it
     training:  t ~ U{0..TRUNCATION-1}; x_t = sqrt(abar_t) anchor + sqrt(1 - abar_t) eps, clamped;
                the cascade predicts the clean trajectory x0 of every anchor (and a score)
     inference: the anchors noised once at INFERENCE_NOISE, then one DDIM step (eta 0) from each of
@@ -15,7 +17,7 @@ paper's gate, pooled over the uncertainty-aware agent tokens, weighs the 4-frame
 
 Out: trajectories (B, 3, K, T, 2) and mode_logits (B, 3, K) (the same for every command: the
 command reaches the planner through the ego status, as in DiffusionDrive), "layers" (each layer's
-trajectories and mode_logits, all supervised), gate, prior (zeros: the anchors are absolute).
+trajectories and mode_logits, all supervised), gate, prior (B, T, 2) (the kinematic prior).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..world.observe import N_HIST
+from .baselines import constant_velocity
 from .gate import UncertaintyGate
 from .planner import STATUS_FEATURES, STATUS_UNIT, TokenPlanner, mlp
 
@@ -34,8 +37,9 @@ TRAIN_STEPS = 1000            # DDIM schedule length, "scaled_linear" betas from
 TRUNCATION = 50               # training draws t in 0..49
 INFERENCE_NOISE = 8           # the anchors are noised once at t = 8 ...
 ROLL_TIMESTEPS = (10, 0)      # ... then denoised from t = 10 and t = 0, each a step to t - 1 (the official code)
-XY_LOW = torch.tensor([-1.2, -20.0])   # metres mapped to [-1, 1] (DiffusionDrive's odometry range)
-XY_HIGH = torch.tensor([55.7, 26.0])
+# metres per unit of the diffused coordinates: half of DiffusionDrive's odometry range (x over
+# [-1.2, 55.7] m, y over [-20, 26] m), so its noise is as many metres as DiffusionDrive's
+SCALE = torch.tensor([(55.7 + 1.2) / 2, (26.0 + 20.0) / 2])
 FREQUENCIES = 8               # sinusoidal features per waypoint coordinate
 
 
@@ -46,11 +50,11 @@ def alphas_cumprod() -> torch.Tensor:
 
 
 def normalise(xy: torch.Tensor) -> torch.Tensor:
-    return 2.0 * (xy - XY_LOW) / (XY_HIGH - XY_LOW) - 1.0
+    return xy / SCALE
 
 
 def denormalise(z: torch.Tensor) -> torch.Tensor:
-    return (z + 1.0) / 2.0 * (XY_HIGH - XY_LOW) + XY_LOW
+    return z * SCALE
 
 
 def add_noise(x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor, abar: torch.Tensor) -> torch.Tensor:
@@ -138,10 +142,12 @@ class DiffusionPlanner(TokenPlanner):
         self.layers = nn.ModuleList(CascadeLayer(d, heads, self.horizon, bev_geometry is not None) for _ in range(layers))
         self.bev_geometry = bev_geometry
 
-    def cascade(self, waypoints, t, memory, keep, ego, bev):
-        """Every layer on the anchors' current (noisy) waypoints at timestep t (B,) -> [(waypoints
-        (B, K, T, 2), scores (B, K))] per layer."""
-        query = self.trajectory_embedding(sinusoidal(normalise(waypoints), FREQUENCIES).flatten(-3))
+    def cascade(self, sample, t, prior, memory, keep, ego, bev):
+        """Every layer on the anchors' current (noisy) sample (B, K, T, 2, diffused units) at
+        timestep t (B,) -> [(waypoints (B, K, T, 2) m, scores (B, K))] per layer."""
+        sample = sample.clamp(-1, 1)
+        waypoints = prior[:, None] + denormalise(sample)
+        query = self.trajectory_embedding(sinusoidal(sample, FREQUENCIES).flatten(-3))
         time = self.time_embedding(timestep_features(t, query.shape[-1]))
         outs = []
         for layer in self.layers:
@@ -158,24 +164,23 @@ class DiffusionPlanner(TokenPlanner):
         if self.gate is not None:
             gate = self.gate(agent_t, agent_keep)
             ego_status = UncertaintyGate.apply(gate, ego_status)
+        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2), from the (gated) status
         status = ego_status if self.status_history else ego_status[:, -1:]
         ego = self.ego_status((status / STATUS_UNIT).flatten(1))[:, None]
         memory = torch.cat([agent_t, map_t, self.empty_token.expand(B, -1, -1)], 1)
         keep = torch.cat([agent_keep, map_keep, agent_keep.new_ones(B, 1)], 1)
-        x0 = normalise(self.anchors[0]).expand(B, -1, -1, -1)
+        x0 = normalise(self.anchors[0]).expand(B, -1, -1, -1)          # one anchor set for every command
         if self.training:
             t = torch.randint(0, TRUNCATION, (B,))
-            noisy = add_noise(x0, torch.randn_like(x0), t, self.abar).clamp(-1, 1)
-            layers = self.cascade(denormalise(noisy), t, memory, keep, ego, bev)
+            layers = self.cascade(add_noise(x0, torch.randn_like(x0), t, self.abar), t, prior, memory, keep, ego, bev)
         else:
             # one fixed draw, the same for every scene: a scene's plan does not depend on its batch
             noise = torch.randn(x0.shape[1:], generator=torch.Generator().manual_seed(0)).to(x0)
             sample = add_noise(x0, noise.expand_as(x0), torch.full((B,), INFERENCE_NOISE), self.abar)
             for k in ROLL_TIMESTEPS:
-                layers = self.cascade(denormalise(sample.clamp(-1, 1)), torch.full((B,), k), memory, keep, ego, bev)
-                sample = ddim_step(normalise(layers[-1][0]), k, sample, self.abar)
+                layers = self.cascade(sample, torch.full((B,), k), prior, memory, keep, ego, bev)
+                sample = ddim_step(normalise(layers[-1][0] - prior[:, None]), k, sample, self.abar)
         commands = len(self.anchors)
         per_command = [{"trajectories": w[:, None].expand(-1, commands, -1, -1, -1),
                         "mode_logits": s[:, None].expand(-1, commands, -1)} for w, s in layers]
-        return {**per_command[-1], "layers": per_command, "gate": gate,
-                "prior": ego_status.new_zeros(B, self.horizon, 2)}
+        return {**per_command[-1], "layers": per_command, "gate": gate, "prior": prior}
