@@ -50,11 +50,11 @@ def alphas_cumprod() -> torch.Tensor:
 
 
 def normalise(xy: torch.Tensor) -> torch.Tensor:
-    return xy / SCALE
+    return xy / SCALE.to(xy)
 
 
 def denormalise(z: torch.Tensor) -> torch.Tensor:
-    return z * SCALE
+    return z * SCALE.to(z)
 
 
 def add_noise(x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor, abar: torch.Tensor) -> torch.Tensor:
@@ -74,14 +74,14 @@ def ddim_step(x0: torch.Tensor, t: int, sample: torch.Tensor, abar: torch.Tensor
 
 def sinusoidal(x: torch.Tensor, n: int) -> torch.Tensor:
     """(..., ) -> (..., 2 n) sin / cos features at frequencies pi 2^0 .. pi 2^(n-1)."""
-    f = math.pi * 2.0 ** torch.arange(n, dtype=x.dtype)
+    f = math.pi * 2.0 ** torch.arange(n, dtype=x.dtype, device=x.device)
     return torch.cat([torch.sin(x[..., None] * f), torch.cos(x[..., None] * f)], -1)
 
 
 def timestep_features(t: torch.Tensor, d: int) -> torch.Tensor:
     """(B,) integer timesteps -> (B, d) transformer-style sinusoidal embedding."""
     half = d // 2
-    f = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    f = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
     angle = t.float()[:, None] * f
     return torch.cat([torch.sin(angle), torch.cos(angle)], -1)
 
@@ -103,7 +103,7 @@ class CascadeLayer(nn.Module):
     def sample_bev(self, query, waypoints, bev, bev_centre, bev_half):
         """BEV features (B, d, H, W) bilinearly sampled at each anchor's waypoints, softmax-weighted
         over the waypoints by the query -> (B, K, d); zero off the BEV."""
-        grid = ((waypoints - bev_centre) / bev_half).flip(-1)              # grid_sample: (column = y, row = x)
+        grid = ((waypoints - bev_centre.to(waypoints)) / bev_half.to(waypoints)).flip(-1)  # (column = y, row = x)
         sampled = F.grid_sample(bev, grid, align_corners=False)           # (B, d, K, T)
         weights = self.bev_weights(query).softmax(-1)                     # (B, K, T)
         return self.bev_project(torch.einsum("bdkt,bkt->bkd", sampled, weights))
@@ -171,14 +171,14 @@ class DiffusionPlanner(TokenPlanner):
         keep = torch.cat([agent_keep, map_keep, agent_keep.new_ones(B, 1)], 1)
         x0 = normalise(self.anchors[0]).expand(B, -1, -1, -1)          # one anchor set for every command
         if self.training:
-            t = torch.randint(0, TRUNCATION, (B,))
+            t = torch.randint(0, TRUNCATION, (B,), device=x0.device)
             layers = self.cascade(add_noise(x0, torch.randn_like(x0), t, self.abar), t, prior, memory, keep, ego, bev)
         else:
             # one fixed draw, the same for every scene: a scene's plan does not depend on its batch
             noise = torch.randn(x0.shape[1:], generator=torch.Generator().manual_seed(0)).to(x0)
-            sample = add_noise(x0, noise.expand_as(x0), torch.full((B,), INFERENCE_NOISE), self.abar)
+            sample = add_noise(x0, noise.expand_as(x0), torch.full((B,), INFERENCE_NOISE, device=x0.device), self.abar)
             for k in ROLL_TIMESTEPS:
-                layers = self.cascade(sample, torch.full((B,), k), prior, memory, keep, ego, bev)
+                layers = self.cascade(sample, torch.full((B,), k, device=x0.device), prior, memory, keep, ego, bev)
                 sample = ddim_step(normalise(layers[-1][0] - prior[:, None]), k, sample, self.abar)
         commands = len(self.anchors)
         per_command = [{"trajectories": w[:, None].expand(-1, commands, -1, -1, -1),
