@@ -8,8 +8,9 @@ resumable, one lock per output folder.
 A run is complete when its metrics.json (written atomically, last) is readable, its config.json
 equals the config this sweep would give it (fields added to RunConfig since it ran taking their
 defaults, which keep what older code did; its folder may have moved, so a run copied from another
-sweep counts) and the schedule metrics.json records is its preset's now; complete runs are skipped, the others (failed, interrupted, made with other arguments or an
-older preset) are run again.
+sweep counts) and the schedule metrics.json records is its preset's now; complete runs are
+skipped, the others (failed, interrupted, made with other arguments or an older preset) are run
+again.
 """
 from __future__ import annotations
 

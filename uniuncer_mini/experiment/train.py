@@ -19,18 +19,23 @@ from ..models.losses import check_finite
 from ..world.observe import COMMANDS
 
 
-def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
-    """(3, k, T, 2) anchors (T: the experts' waypoints): k-means, per command, of how the training
-    experts depart from constant-velocity extrapolation (all scenes for a command with fewer than
-    k of them)."""
-    rng = np.random.default_rng(seed)
+def expert_departures(data: dict) -> np.ndarray:
+    """(N, 2 T) how each training expert departs from constant-velocity extrapolation of its ego status."""
     horizon = data["ego_future"].shape[1]
-    residual = (data["ego_future"][..., :2] - constant_velocity(data["ego_status"], horizon)).reshape(-1, 2 * horizon)
+    residual = data["ego_future"][..., :2] - constant_velocity(data["ego_status"], horizon)
+    return residual.reshape(len(residual), -1).astype(np.float64)
+
+
+def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
+    """(3, k, T, 2) anchors (T: the experts' waypoints): k-means, per command, of the experts'
+    departures (all scenes for a command with fewer than k of them)."""
+    rng = np.random.default_rng(seed)
+    departures = expert_departures(data)
     out = []
     for c in range(len(COMMANDS)):
-        trajs = residual[data["command"] == c].astype(np.float64)
+        trajs = departures[data["command"] == c]
         if len(trajs) < k:
-            trajs = residual.astype(np.float64)
+            trajs = departures
         centroids, _ = kmeans2(trajs, k, minit="++", seed=rng)
         out.append(centroids.reshape(k, -1, 2))
     return torch.tensor(np.stack(out), dtype=torch.float32)
@@ -38,12 +43,9 @@ def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
 
 def trajectory_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     """(3, k, T, 2) anchors of a planner that denoises whole trajectories (diffusion.DiffusionPlanner):
-    k-means of how all training experts depart from constant velocity, the same k for every
-    command (DiffusionDrive has one anchor set; the command reaches it through the ego status)."""
-    horizon = data["ego_future"].shape[1]
-    residual = data["ego_future"][..., :2] - constant_velocity(data["ego_status"], horizon)
-    centroids, _ = kmeans2(residual.reshape(len(residual), -1).astype(np.float64), k, minit="++",
-                           seed=np.random.default_rng(seed))
+    k-means of all the experts' departures, the same k for every command (DiffusionDrive has one
+    anchor set; the command reaches it through the ego status)."""
+    centroids, _ = kmeans2(expert_departures(data), k, minit="++", seed=np.random.default_rng(seed))
     anchors = torch.tensor(centroids.reshape(k, -1, 2), dtype=torch.float32)
     return anchors.expand(len(COMMANDS), -1, -1, -1).clone()
 

@@ -5,6 +5,7 @@ import numpy as np
 import torch
 
 from ..world.observe import COMMANDS, N_FUT
+from .interface import select_plan
 
 
 def constant_velocity(ego_status, horizon: int = N_FUT):
@@ -16,18 +17,22 @@ def constant_velocity(ego_status, horizon: int = N_FUT):
     return ego_status[:, -1, None, 4:6] * t[None, :, None]
 
 
-class ConstantVelocity(torch.nn.Module):
-    """constant_velocity as a planner (models.interface): the same plan for every command, nothing
-    to train."""
+class EgoStatusOnly(torch.nn.Module):
+    """What the planners without perception share (models.interface): they read the ego status."""
     perceives = False
-
-    def __init__(self, horizon: int = N_FUT):
-        super().__init__()
-        self.horizon = horizon
+    select_plan = staticmethod(select_plan)
 
     @staticmethod
     def planner_inputs(batch: dict) -> dict:
         return {"ego_status": batch["ego_status"]}
+
+
+class ConstantVelocity(EgoStatusOnly):
+    """constant_velocity as a planner: the same plan for every command, nothing to train."""
+
+    def __init__(self, horizon: int = N_FUT):
+        super().__init__()
+        self.horizon = horizon
 
     def forward(self, batch: dict) -> dict:
         inputs = self.planner_inputs(batch)
@@ -37,32 +42,21 @@ class ConstantVelocity(torch.nn.Module):
                 "planner_inputs": inputs}
 
     @staticmethod
-    def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
-        return out["trajectories"][torch.arange(len(command)), command.long(), 0]
-
-    @staticmethod
     def loss_terms(out: dict, batch: dict) -> dict:
         return {}
 
 
-class EgoMLP(torch.nn.Module):
+class EgoMLP(EgoStatusOnly):
     """The AD-MLP idea: plan from the ego-status history alone (no perception), one trajectory per
     command; scored by the same metric code as the model."""
-    perceives = False
 
     def __init__(self, hidden: int = 128, history: int = 4, features: int = 8, horizon: int = N_FUT):
         super().__init__()
         self.planner = EgoStatusPlanner(hidden, history, features, horizon)
 
-    @staticmethod
-    def planner_inputs(batch: dict) -> dict:
-        return {"ego_status": batch["ego_status"]}
-
     def forward(self, batch: dict) -> dict:
         inputs = self.planner_inputs(batch)
         return {**self.planner(**inputs), "planner_inputs": inputs}
-
-    select_plan = staticmethod(ConstantVelocity.select_plan)
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         plan = self.select_plan(out, batch["command"])

@@ -133,6 +133,9 @@ class DiffusionPlanner(TokenPlanner):
             raise ValueError("the ego-status gate weighs the 4-frame history: it needs status_history")
         self.register_buffer("anchors", anchors.float().clone())
         self.register_buffer("abar", alphas_cumprod())
+        # one fixed draw, the same for every scene, so a scene's plan does not depend on its batch
+        noise = torch.randn(anchors.shape[1:], generator=torch.Generator().manual_seed(0))
+        self.register_buffer("inference_noise", noise, persistent=False)
         self.horizon = anchors.shape[-2]
         self.gate = UncertaintyGate(d, N_HIST, "ego", STATUS_FEATURES, gate_bias) if gate else None
         self.status_history = status_history
@@ -174,9 +177,7 @@ class DiffusionPlanner(TokenPlanner):
             t = torch.randint(0, TRUNCATION, (B,), device=x0.device)
             layers = self.cascade(add_noise(x0, torch.randn_like(x0), t, self.abar), t, prior, memory, keep, ego, bev)
         else:
-            # one fixed draw, the same for every scene: a scene's plan does not depend on its batch
-            noise = torch.randn(x0.shape[1:], generator=torch.Generator().manual_seed(0)).to(x0)
-            sample = add_noise(x0, noise.expand_as(x0), torch.full((B,), INFERENCE_NOISE, device=x0.device), self.abar)
+            sample = add_noise(x0, self.inference_noise.expand_as(x0), torch.full((B,), INFERENCE_NOISE, device=x0.device), self.abar)
             for k in ROLL_TIMESTEPS:
                 layers = self.cascade(sample, torch.full((B,), k, device=x0.device), prior, memory, keep, ego, bev)
                 sample = ddim_step(normalise(layers[-1][0] - prior[:, None]), k, sample, self.abar)

@@ -40,3 +40,10 @@ def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") 
         batch = to_batch(data, slice(start, start + batch_size), device)
         plans.append(model.select_plan(model(batch), batch["command"]).cpu().numpy())
     return np.concatenate(plans)
+
+
+def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
+    """(B, 6, 2): the highest-scoring mode among those of the given command."""
+    i = torch.arange(len(command))
+    traj, logits = out["trajectories"][i, command.long()], out["mode_logits"][i, command.long()]
+    return traj[i, logits.argmax(-1)]

@@ -30,11 +30,12 @@ from torch import nn
 
 from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
+from .interface import select_plan
 from .laplace import LaplaceHead
 from .losses import losses, planning_terms
 from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
-                      PlannerEnsemble, dataset_perception, decoder, select_plan)
+                      PlannerEnsemble, dataset_perception, decoder)
 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9]  # map channels, vehicles + vulnerable at t0, t-1, t-2
 MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was
@@ -43,7 +44,6 @@ BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
 PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
-DIFFUSION_LAYERS = 2                                # cascade layers of the DiffusionPlanner (DiffusionDrive: 2)
 
 
 @dataclass(frozen=True)
@@ -90,9 +90,10 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
     BEV features (DiffusionPlanner)."""
     branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
     if cfg.planner == "diffusiondrive":
-        return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, DIFFUSION_LAYERS, branches, cfg.fusion_input,
-                                cfg.uncer_gate, cfg.gate_bias, cfg.diffusion_status == "history",
-                                (BEV_CENTRE, BEV_HALF) if bev else None)
+        return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, fusion_branches=branches, fusion_input=cfg.fusion_input,
+                                gate=cfg.uncer_gate, gate_bias=cfg.gate_bias,
+                                status_history=cfg.diffusion_status == "history",
+                                bev_geometry=(BEV_CENTRE, BEV_HALF) if bev else None)
     members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
                        cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
                for _ in range(cfg.planner_ensemble)]

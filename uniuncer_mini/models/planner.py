@@ -166,10 +166,3 @@ class PlannerEnsemble(nn.Module):
         return {"trajectories": plans, "mode_logits": plans.new_zeros(plans.shape[:3]),
                 "gate": None if gates[0] is None else torch.stack(gates).mean(0), "prior": outs[0]["prior"],
                 "members": outs}
-
-
-def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
-    """(B, 6, 2): the highest-scoring mode among those of the given command."""
-    i = torch.arange(len(command))
-    traj, logits = out["trajectories"][i, command.long()], out["mode_logits"][i, command.long()]
-    return traj[i, logits.argmax(-1)]
