@@ -9,13 +9,13 @@ from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.models.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.models.gate import UncertaintyGate
-from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.interface import select_plan, to_batch
 from uniuncer_mini.models.losses import planning_terms
 from uniuncer_mini.models.matching import match, vertex_cost
 from uniuncer_mini.models.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch,
                                         InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
                                         make_planner)
-from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception, select_plan
+from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
 
