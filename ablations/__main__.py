@@ -99,7 +99,8 @@ def _run(args, parser) -> int:
     from uniuncer_mini.evaluation.tables import compile_tables
     try:
         written = compile_tables(out)
-        main_table = "tab1" if (grid.paper or "").startswith("tab1") else "tab4"
+        main_table = ("navhard" if "navhard" in written else
+                      "tab1" if (grid.paper or "").startswith("tab1") else "tab4")
         print(written[main_table]["markdown"])
         for extra in (main_table + "_hard", "ladder", "pairs"):
             if extra in written:

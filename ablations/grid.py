@@ -1,6 +1,7 @@
 """Grid files: `ablations/grids/<name>.toml`, rows in the paper's order.
 
-A grid has a `title`, optionally the `paper` table it mirrors (a csv in results/paper/), and
+A grid has a `title`, optionally the `paper` table it mirrors (a csv in results/paper/), the
+`benchmark` every row is scored on (RunConfig.benchmark, default "open_loop"), and
 `[[rows]]`, each with a `name` (the run folder's prefix), a `label`, optionally the `paper_row` it
 stands for, `context = true` for reference rows, optionally `versus = "<row name>"` (the tables
 add this row's change against that one), and the RunConfig fields it sets. The first non-context
@@ -15,13 +16,13 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.experiment.runconfig import BENCHMARKS, RunConfig
 from uniuncer_mini.world.config import ConfigError
 
 GRIDS = Path(__file__).resolve().parent / "grids"
 ROW_KEYS = {"name", "label", "paper_row", "context", "versus"}
 SWEEP_FIELDS = {"seed", "preset", "out", "threads"}  # set by the runner, not by a row
-GRID_KEYS = {"title", "paper", "rows"}
+GRID_KEYS = {"title", "paper", "benchmark", "rows"}
 
 
 class GridError(ConfigError):
@@ -86,6 +87,9 @@ def load_grid(name_or_path: str) -> Grid:
     if not isinstance(rows, list) or not rows:
         raise GridError(f"{path}: needs at least one [[rows]] table")
     fields = {f.name for f in dataclasses.fields(RunConfig)} - SWEEP_FIELDS
+    benchmark = {"benchmark": raw["benchmark"]} if "benchmark" in raw else {}
+    if benchmark and raw["benchmark"] not in BENCHMARKS:
+        raise GridError(f"{path}: key 'benchmark' must be one of {BENCHMARKS}, got {raw['benchmark']!r}")
     parsed, names = [], set()
     for i, row in enumerate(rows, 1):
         where = f"{path}: row {i}" + (f" ({row.get('name')!r})" if isinstance(row.get("name"), str) else "")
@@ -100,7 +104,9 @@ def load_grid(name_or_path: str) -> Grid:
                 raise GridError(f"{where}: key {key!r} is set by the runner (--seeds, --preset, --out), not by a row")
             if key not in fields:
                 raise GridError(f"{where}: unknown key {key!r} (a row has {sorted(ROW_KEYS)} and RunConfig fields)")
-        config = {k: v for k, v in row.items() if k not in ROW_KEYS}
+        if "benchmark" in row:
+            raise GridError(f"{where}: key 'benchmark' is the grid's (one for every row), not a row's")
+        config = {k: v for k, v in row.items() if k not in ROW_KEYS} | benchmark
         try:
             RunConfig.from_dict(config)
         except ConfigError as err:

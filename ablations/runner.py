@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from uniuncer_mini.evaluation.metrics import HARD_PREFIX
 from uniuncer_mini.experiment.run import score_hard_split
-from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.experiment.runconfig import LEARNED_PLANNERS, RunConfig
 from uniuncer_mini.files import write_json
 from uniuncer_mini.world.config import ConfigError
 
@@ -38,7 +38,8 @@ from .grid import Grid
 
 NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_train_and_evaluate.py"
 NOTEBOOK_FLAGS = {"s_uncer": "S_UNCER", "d_uncer": "D_UNCER", "uncer_gate": "UNCER_GATE", "gate_target": "GATE_TARGET"}
-REQUIRED_METRICS = ("l2_avg", "col_avg", "l2_avg_step", "col_avg_step", "test_scenes")
+REQUIRED_METRICS = {"open_loop": ("l2_avg", "col_avg", "l2_avg_step", "col_avg_step", "test_scenes"),
+                    "navhard": ("epdms", "epdms_stage1", "epdms_stage2", "test_scenes")}
 
 
 class SweepLocked(RuntimeError):
@@ -89,7 +90,7 @@ def is_complete(run: Run) -> bool:
     config = {**RunConfig().to_dict(), **config, "out": expected["out"]}
     # the schedule too: a preset whose epochs or scene counts changed since makes the run stale
     return (config == expected and metrics.get("schedule") == run.config.schedule
-            and all(k in metrics for k in REQUIRED_METRICS))
+            and all(k in metrics for k in REQUIRED_METRICS[run.config.benchmark]))
 
 
 @contextmanager
@@ -197,6 +198,9 @@ def _summary_line(run: Run, result: dict) -> str:
     if not result["ok"]:
         return f"FAILED {run.run_id} after {result['seconds']:.0f} s: {result['error']}"
     m = json.loads((run.folder / "metrics.json").read_text())
+    if "epdms" in m:
+        return (f"done   {run.run_id} in {result['seconds']:.0f} s: EPDMS {m['epdms']:.1f} "
+                f"(stage 1 {m['epdms_stage1']:.1f}, stage 2 {m['epdms_stage2']:.1f})")
     return f"done   {run.run_id} in {result['seconds']:.0f} s: L2 avg {m['l2_avg']:.3f} m, col avg {m['col_avg']:.2f} %"
 
 
@@ -205,8 +209,8 @@ def prepare_worlds(runs: list[Run]):
     from uniuncer_mini.experiment.run import datasets
     seen = set()
     for run in runs:
-        key = (json.dumps(run.config.world, sort_keys=True), run.config.preset, run.config.data_seed,
-               tuple(run.config.resolved(f"{p}_scenes") for p in ("train", "val", "test")))
+        key = (json.dumps(run.config.world, sort_keys=True), run.config.benchmark, run.config.preset,
+               run.config.data_seed, tuple(run.config.resolved(f"{p}_scenes") for p in ("train", "planner", "val", "test")))
         if key not in seen:
             seen.add(key)
             datasets(run.config, progress=True)
@@ -220,7 +224,7 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         todo = [r for r in runs if not is_complete(r)]
         # seed by seed, so an interrupted sweep has whole tables for its first seeds; within a seed
         # the learned rows (the longest) first, so the cheap ones fill the gaps
-        todo.sort(key=lambda r: (r.seed, not (r.config.planner == "sparsedrive" and r.config.perception == "learned")))
+        todo.sort(key=lambda r: (r.seed, not (r.config.planner in LEARNED_PLANNERS and r.config.perception == "learned")))
         skipped = len(runs) - len(todo)
         where = f"on {workers} workers" if client is None else \
             f"on the Dask cluster at {client.scheduler.address} ({cluster.worker_count(client)} workers)"
@@ -257,7 +261,7 @@ def runs_without_hard_split(out: Path) -> list[Path]:
             planner = json.loads((folder / "config.json").read_text()).get("planner")
         except (OSError, ValueError):
             continue  # not finished: `run` redoes it, and then scores it on the hard split
-        if HARD_PREFIX + "l2_avg" in metrics:
+        if HARD_PREFIX + "l2_avg" in metrics or "epdms" in metrics:   # the two-stage benchmark has no hard split
             continue
         if planner != "constant_velocity" and not (folder / "best.pt").exists():
             raise ConfigError(f"{folder}: no best.pt to score on the hard split (checkpoints are not committed); "

@@ -71,6 +71,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from IPython.display import Markdown
+
+from uniuncer_mini.evaluation import navhard, two_stage
 from uniuncer_mini.experiment.run import datasets, run_experiment
 from uniuncer_mini.world.dataset import first_scenes
 from uniuncer_mini.world.plotting import draw_plan, draw_scene
@@ -105,11 +108,16 @@ else:
 # %% [markdown]
 # ## Plans on test scenes
 # The expert's future in orange, the plan (the best-scoring mode of the expert's command) in cyan.
+# On the two-stage benchmark: the stage-1 frames (t) of the first groups, with their 4 s plans.
 
 # %%
 if SHOW_SCENES:
-    test = datasets(cfg, progress=False)["test"]
-    plans = np.load(run_dir / "per_scene.npz")["plan"]
+    with np.load(run_dir / "per_scene.npz") as stored_scenes:
+        plans = stored_scenes["plan"]
+        if cfg.benchmark == "navhard":
+            plans = plans[(stored_scenes["stage"] == 1) & (stored_scenes["half"] == 0)]
+    test = (navhard.samples(cfg.world_config(), cfg.data_seed + 2, range(SHOW_SCENES), (0,))
+            if cfg.benchmark == "navhard" else datasets(cfg, progress=False)["test"])
     world = cfg.world_config()
     fig, axes = plt.subplots(1, SHOW_SCENES, figsize=(3.3 * SHOW_SCENES, 3.6), squeeze=False)
     for ax, scene, plan in zip(axes[0], first_scenes(test, SHOW_SCENES), plans):
@@ -125,14 +133,17 @@ if SHOW_SCENES:
 # and per step; collision rates in percent. Perception: precision and recall of detections within
 # 1 m of mean vertex error. Uncertainty (Laplace heads only): NLL, CRPS (m), coverage of the central
 # 50 % / 90 % intervals, miscalibration area, and the Spearman correlation of the predicted scale
-# with the world's true noise scale.
+# with the world's true noise scale. On the two-stage benchmark: the EPDMS table of the paper's Tab. 2.
 
 # %%
 stored = json.loads((run_dir / "metrics.json").read_text())
-planning = pd.DataFrame({conv: {f"{m} {h}": stored[f"{m}_{h}{suffix}"] for m in ("l2", "col")
-                                for h in ("1s", "2s", "3s", "avg")}
-                         for conv, suffix in (("ST-P3", ""), ("per step", "_step"))})
-display(planning.style.format("{:.3f}"))
-branches = {br: {k[len(br) + 1:]: v for k, v in stored.items() if k.startswith(br + "_")} for br in ("map", "agent")}
-display(pd.DataFrame(branches).style.format("{:.3f}", na_rep="-"))
+if cfg.benchmark == "navhard":   # the two-stage benchmark: EPDMS and its nine sub-metrics per stage, in %
+    display(Markdown(two_stage.table({metrics["run_id"]: stored}, stored["human_filter"])))
+else:
+    planning = pd.DataFrame({conv: {f"{m} {h}": stored[f"{m}_{h}{suffix}"] for m in ("l2", "col")
+                                    for h in ("1s", "2s", "3s", "avg")}
+                             for conv, suffix in (("ST-P3", ""), ("per step", "_step"))})
+    display(planning.style.format("{:.3f}"))
+    branches = {br: {k[len(br) + 1:]: v for k, v in stored.items() if k.startswith(br + "_")} for br in ("map", "agent")}
+    display(pd.DataFrame(branches).style.format("{:.3f}", na_rep="-"))
 print({k: stored.get(k) for k in ("params_m", "fps", "train_s", "test_scenes")})

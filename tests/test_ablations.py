@@ -195,7 +195,7 @@ def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, mo
     run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
     run.folder.mkdir(parents=True)
     write_json(run.folder / "config.json", run.config.to_dict())
-    metrics = {k: 1.0 for k in runner.REQUIRED_METRICS}
+    metrics = {k: 1.0 for k in runner.REQUIRED_METRICS["open_loop"]}
     write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
     assert is_complete(run)
     write_json(run.folder / "metrics.json", metrics)                   # made before runs recorded it
@@ -212,7 +212,7 @@ def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(t
     run.folder.mkdir(parents=True)
     older = {k: v for k, v in run.config.to_dict().items() if k != "planner_ensemble"}
     write_json(run.folder / "config.json", {**older, "out": "/elsewhere/runs/baseline__seed0"})
-    write_json(run.folder / "metrics.json", {**{k: 1.0 for k in runner.REQUIRED_METRICS},
+    write_json(run.folder / "metrics.json", {**{k: 1.0 for k in runner.REQUIRED_METRICS["open_loop"]},
                                              "schedule": run.config.schedule})
     assert is_complete(run)
     write_json(run.folder / "config.json", {**older, "planner_ensemble": 3})  # a field set otherwise

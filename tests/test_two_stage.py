@@ -46,8 +46,8 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
     assert np.isnan(distance[stage == 1]).all() and np.isfinite(distance[stage == 2]).all()
     for m in SUB_METRICS:
         assert ((per_scene[f"sub_{m}"] >= 0) & (per_scene[f"sub_{m}"] <= 1)).all()
-        if m != "EC":  # the expert's own plan passes or is filtered; EC compares it with the companion's
-            assert (per_scene[f"sub_{m}"][stage == 1] == 1).all()
+        if m != "EC":  # the expert's own plan passes or is filtered (EP: its plan stored in float32); EC
+            np.testing.assert_allclose(per_scene[f"sub_{m}"][stage == 1], 1, atol=1e-6)  # compares it with the companion's
     assert {"epdms", "epdms_stage1", "epdms_stage2", "stage1_NC", "stage2_EC"} <= set(metrics)
     assert 0 <= metrics["epdms"] <= 100
     assert "| expert | 1 |" in two_stage.table({"expert": metrics})
@@ -60,25 +60,35 @@ def test_evaluation_follows_the_per_scene_contract_and_filters_stage_1_by_the_ex
     np.testing.assert_array_equal(per_scene_c["score"][stage == 2], per_scene["score"][stage == 2])
 
 
-@pytest.mark.parametrize("kind", two_stage.TRAINED)
-def test_trained_planners_learn_4_s_plans_from_the_benchmark_frames(kind):
-    data = navhard.samples(WorldConfig(), 5, range(3))
-    assert data["ego_future"].shape == (6, 8, 3) and data["agent_future"].shape[2] == 8
-    planner = two_stage.trained_planner(kind, WorldConfig(), 5, 6, epochs=2, progress=False)
-    plan = planner({k: v[0] for k, v in data.items()})
-    assert plan.shape == (8, 2) and np.isfinite(plan).all()
+def test_training_frames_have_4_s_futures_and_the_first_k_are_those_of_a_smaller_set(tmp_path, monkeypatch):
+    monkeypatch.setenv("UNIUNCER_CACHE", str(tmp_path))
+    small, large = navhard.training_frames(WorldConfig(), 3, 5, False), navhard.training_frames(WorldConfig(), 60, 5, False)
+    assert small["ego_future"].shape == (3, 8, 3) and small["agent_future"].shape[2] == 8
+    for k in small:
+        np.testing.assert_array_equal(small[k], large[k][:3])
+    np.testing.assert_array_equal(navhard.training_frames(WorldConfig(), 3, 5, False)["raster"], small["raster"])  # cached
+
+
+def test_the_stage_1_frames_are_observed_as_the_benchmark_frames_are():
+    """evaluate's stage-1 observations of group 0 are navhard.samples' (what notebook 03 draws)."""
+    seen = []
+    groups = navhard.build_groups(WorldConfig(), 0, range(1))
+    prepared = [{half: two_stage.PreparedHalf(two_stage.reference(groups[0], groups[0].current - half), [])
+                 for half in (0, 1)}]   # no candidates: only stage 1 is observed
+    with pytest.raises(ValueError, match="stage-2 candidate"):   # aggregate needs candidates
+        two_stage.evaluate(lambda data: seen.append(data) or np.zeros((len(data["raster"]), 8, 2)), groups,
+                           WorldConfig(), seed=0, progress=False, prepared=prepared)
+    np.testing.assert_array_equal(seen[0]["raster"], navhard.samples(WorldConfig(), 0, [0], (1, 0))["raster"])
 
 
 def test_the_constant_velocity_plan_extrapolates_the_ego_velocity():
-    sample = {"ego_status": np.zeros((4, 8))}
-    sample["ego_status"][-1, 4:6] = (8.0, 1.0)
-    plan = two_stage.reference_planners()["constant velocity"](sample)
-    np.testing.assert_allclose(plan, np.outer(navhard.PLAN_TIMES[1:], [8.0, 1.0]))
+    frames = {"ego_status": np.zeros((2, 4, 8))}
+    frames["ego_status"][:, -1, 4:6] = (8.0, 1.0)
+    plans = two_stage.reference_planners()["constant velocity"](frames)
+    np.testing.assert_allclose(plans, np.broadcast_to(np.outer(navhard.PLAN_TIMES[1:], [8.0, 1.0]), (2, 8, 2)))
 
 
-@pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--train-groups", "1"], "--train-groups"),
-                                        (["--train-epochs", "0"], "--train-epochs"),
-                                        (["--planners", "oracle"], "--planners")])
+@pytest.mark.parametrize("args, flag", [(["--groups", "0"], "--groups"), (["--planners", "oracle"], "--planners")])
 def test_cli_refuses_bad_arguments(args, flag, capsys):
     with pytest.raises(SystemExit) as exit_info:
         two_stage.main(args)

@@ -48,19 +48,12 @@ def stage2_weights(distance: np.ndarray) -> np.ndarray:
     return np.full(len(w), 1 / len(w)) if w.sum() < VANISHED else w / w.sum()
 
 
-def aggregate(per_scene: dict) -> dict:
-    """Metrics (in %) of a two-stage run from its per-scene arrays (the contract of per_scene.npz):
-    sub_<metric> (filtered), stage (1, 2), group, half (0, 1), distance (NaN for stage 1), and
-    optionally score (each scene's EPDMS: human_filter's "columns" variant; default: from sub).
-    epdms: mean over groups of the group score; epdms_stage1: mean stage-1 score;
-    epdms_stage2 and stage2_<metric>: kernel-weighted within each half, averaged over halves;
-    stage1_<metric>: means over the stage-1 scenes."""
+def _halves(per_scene: dict):
+    """Per group and half, in order: (group, stage-1 score, kernel-weighted stage-2 sub-metrics and score)."""
     stage, group, half = (np.asarray(per_scene[k]) for k in ("stage", "group", "half"))
     sub = {m: np.asarray(per_scene[f"sub_{m}"], float) for m in SUB_METRICS}
     score = np.asarray(per_scene["score"], float) if "score" in per_scene else epdms(sub)
     first = stage == 1
-    out = {"epdms_stage1": score[first].mean(), **{f"stage1_{m}": sub[m][first].mean() for m in SUB_METRICS}}
-    halves, group_scores = [], {}
     for g in np.unique(group[first]):
         for h in (0, 1):
             s1 = score[first & (group == g) & (half == h)]
@@ -69,10 +62,32 @@ def aggregate(per_scene: dict) -> dict:
                 raise ValueError(f"group {g} half {h}: needs one stage-1 scene and at least one stage-2 candidate, "
                                  f"got {len(s1)} and {int(candidates.sum())}")
             w = stage2_weights(np.asarray(per_scene["distance"])[candidates])
-            weighted = {m: w @ sub[m][candidates] for m in SUB_METRICS} | {"score": w @ score[candidates]}
-            halves.append(weighted)
-            group_scores[g] = group_scores.get(g, 0.0) + 0.5 * s1[0] * weighted["score"]
+            yield g, s1[0], {m: w @ sub[m][candidates] for m in SUB_METRICS} | {"score": w @ score[candidates]}
+
+
+def group_scores(per_scene: dict) -> np.ndarray:
+    """(G,) each group's score 0.5 * (S1 * S2w + S1' * S2w'), in [0, 1], in the order of the group
+    ids: their mean is the final EPDMS (so resampling groups resamples it)."""
+    scores = {}
+    for g, s1, weighted in _halves(per_scene):
+        scores[g] = scores.get(g, 0.0) + 0.5 * s1 * weighted["score"]
+    return np.array([scores[g] for g in sorted(scores)])
+
+
+def aggregate(per_scene: dict) -> dict:
+    """Metrics (in %) of a two-stage run from its per-scene arrays (the contract of per_scene.npz):
+    sub_<metric> (filtered), stage (1, 2), group, half (0, 1), distance (NaN for stage 1), and
+    optionally score (each scene's EPDMS: human_filter's "columns" variant; default: from sub).
+    epdms: mean over groups of the group score; epdms_stage1: mean stage-1 score;
+    epdms_stage2 and stage2_<metric>: kernel-weighted within each half, averaged over halves;
+    stage1_<metric>: means over the stage-1 scenes."""
+    stage = np.asarray(per_scene["stage"])
+    sub = {m: np.asarray(per_scene[f"sub_{m}"], float) for m in SUB_METRICS}
+    score = np.asarray(per_scene["score"], float) if "score" in per_scene else epdms(sub)
+    first = stage == 1
+    out = {"epdms_stage1": score[first].mean(), **{f"stage1_{m}": sub[m][first].mean() for m in SUB_METRICS}}
+    halves = [weighted for _, _, weighted in _halves(per_scene)]
     out["epdms_stage2"] = np.mean([w["score"] for w in halves])
     out.update({f"stage2_{m}": np.mean([w[m] for w in halves]) for m in SUB_METRICS})
-    out["epdms"] = np.mean(list(group_scores.values()))
+    out["epdms"] = group_scores(per_scene).mean()
     return {k: 100 * float(v) for k, v in out.items()}

@@ -12,17 +12,18 @@ states (scorer.sub_metrics).
 
 Agents react to the plan (`react`): the group's world run again, the ego put where the tracked
 plan has it at every record, the other vehicles' IDM seeing it as any vehicle (pedestrians walk on
-as recorded). Not yet here: the stage-2 candidates, the planners of the benchmark.
+as recorded). The stage-2 candidates and the evaluation of a planner are in `two_stage`.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
+from tqdm import tqdm
 
 from ..geometry import from_frame, to_frame, wrap_angle
 from ..world.config import WorldConfig
-from ..world.dataset import stack
+from ..world.dataset import cached, stack
 from ..world.observe import observe
 from ..world.roads import LANE_WIDTH, left_normals
 from ..world.scenario import AGENT_CLASSES, CURRENT, RawScene, agent_records, build_scenes
@@ -58,14 +59,25 @@ def frame(group: RawScene, half: int) -> RawScene:
     return frame_at(group, group.current - half)
 
 
-def samples(cfg: WorldConfig, seed: int, groups) -> dict:
-    """The observed frames of groups `groups`, both halves of each (half 0, then half 1), stacked
+def samples(cfg: WorldConfig, seed: int, groups, halves=(0, 1), progress: bool = False) -> dict:
+    """The observed frames of groups `groups`, the given halves of each (in that order), stacked
     like a world dataset: 8-pose ego and agent futures, the stage-1 sensor."""
-    out = []
-    for g, group in zip(groups, build_groups(cfg, seed, groups)):
-        out += [observe(frame(group, half), cfg, np.random.default_rng([seed, NAVHARD_STREAM, g, half]), False)
-                for half in (0, 1)]
+    out, groups = [], list(groups)
+    chunk = 50   # groups built at once
+    for start in tqdm(range(0, len(groups), chunk), desc="navhard frames", unit=f"{chunk} groups",
+                      disable=not progress):
+        part = groups[start:start + chunk]
+        for g, group in zip(part, build_groups(cfg, seed, part)):
+            out += [observe(frame(group, half), cfg, np.random.default_rng([seed, NAVHARD_STREAM, g, half]), False)
+                    for half in halves]
     return stack(out)
+
+
+def training_frames(cfg: WorldConfig, n: int, seed: int, progress: bool = True) -> dict:
+    """n frames to learn 4 s plans from, the stage-1 frames (half 0) of groups 0..n-1 of world
+    seed `seed` (distinct scenes: a companion frame is nearly its group's other one), cached
+    like a world dataset; the first k of them are those of a smaller n."""
+    return cached(cfg, n, seed, "navhard", lambda: samples(cfg, seed, range(n), (0,), progress))
 
 
 def _replay(records: np.ndarray) -> np.ndarray:

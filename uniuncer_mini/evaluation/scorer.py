@@ -89,18 +89,23 @@ def nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarra
     """Where each point (N, 2) is nearest the polyline (P, 2): (N,) distance, (N,) segment index k
     and (N,) fraction t along segment k."""
     a, seg = line[:-1], np.diff(line, axis=0)                               # (S, 2)
-    t = np.clip(((points[:, None] - a) * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0, 1)
-    d = np.linalg.norm(points[:, None] - (a + t[..., None] * seg), axis=-1)  # (N, S)
-    k = d.argmin(1)
+    rel = points[:, None] - a                                               # (N, S, 2)
+    t = np.clip(np.einsum("nsd,sd->ns", rel, seg) / np.maximum(np.einsum("sd,sd->s", seg, seg), 1e-12), 0, 1)
+    off = rel - t[..., None] * seg
+    k = np.einsum("nsd,nsd->ns", off, off).argmin(1)
     rows = np.arange(len(points))
-    return d[rows, k], k, t[rows, k]
+    return np.linalg.norm(off[rows, k], axis=-1), k, t[rows, k]
 
 
-def lane_distances(points: np.ndarray, lines: list) -> tuple[np.ndarray, np.ndarray]:
+def lane_distances(points: np.ndarray, lines: list, reach: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """(N, L) distance of each point to each polyline, and (N, L) the polyline's heading at the
-    nearest point (rad)."""
+    nearest point (rad); a polyline whose bounding box is farther than `reach` from every point is
+    skipped (distance inf), so distances up to `reach` are exact."""
     dist, heading = np.full((len(points), len(lines)), np.inf), np.zeros((len(points), len(lines)))
+    low, high = points.min(0) - reach, points.max(0) + reach
     for j, line in enumerate(lines):
+        if ((line.max(0) < low) | (line.min(0) > high)).any():
+            continue
         dist[:, j], k, _ = nearest_on_polyline(points, line)
         seg = np.diff(line, axis=0)
         heading[:, j] = np.arctan2(seg[k, 1], seg[k, 0])
@@ -109,7 +114,7 @@ def lane_distances(points: np.ndarray, lines: list) -> tuple[np.ndarray, np.ndar
 
 def _straddles(corners: np.ndarray, scene: ScoringScene) -> np.ndarray:
     """(T,) the ego's corners lie in more than one lane."""
-    dist, _ = lane_distances(corners.reshape(-1, 2), scene.lanes)
+    dist, _ = lane_distances(corners.reshape(-1, 2), scene.lanes, scene.lane_width / 2)
     inside = (dist <= scene.lane_width / 2).reshape(*corners.shape[:2], -1)  # (T, 4, L)
     return inside.any(1).sum(-1) > 1
 
@@ -140,7 +145,7 @@ def no_at_fault_collisions(states, scene, corners, agents, hit, on_drivable, str
 def driving_direction_compliance(states: np.ndarray, scene: ScoringScene) -> float:
     """DDC from the progress made while the ego centre is only in lanes of the opposite direction."""
     centre = ego_corners(states).mean(1)
-    dist, heading = lane_distances(centre, scene.lanes)
+    dist, heading = lane_distances(centre, scene.lanes, scene.lane_width / 2)
     inside = dist <= scene.lane_width / 2
     along = np.abs(wrap_angle(heading - states[:, HEADING, None])) < np.pi / 2
     oncoming = (inside & ~along).any(1) & ~(inside & along).any(1)                # (T,)

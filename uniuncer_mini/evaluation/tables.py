@@ -179,6 +179,9 @@ def compile_tables(sweep) -> dict:
     """Write the sweep's tables; returns {name: {"markdown", "display", "numeric"}}."""
     sweep = Path(sweep)
     info, runs = load_sweep(sweep)
+    if "epdms" in runs:   # a two-stage sweep (navhard_tables imports this module, hence here)
+        from . import navhard_tables
+        return navhard_tables.compile_tables(sweep, info, runs)
     changes = changes_vs_baseline(sweep, info)
     seeds = sorted(runs["seed"].unique())
     scenes = int(runs["test_scenes"].max())
@@ -310,7 +313,7 @@ def compare_sweeps(a: Path, b: Path) -> pd.DataFrame:
         ga, gb = runs_a[runs_a["row"] == row["name"]], runs_b[runs_b["row"] == row["name"]]
         if ga.empty or gb.empty:
             continue
-        for m in metric_names("l2") + metric_names("col"):
+        for m in ("epdms", "epdms_stage1", "epdms_stage2") if "epdms" in runs_a else metric_names("l2") + metric_names("col"):
             (la, ha), (lb, hb) = _interval(ga[m]), _interval(gb[m])
             overlap = "n/a (one seed)" if la != la or lb != lb else ("yes" if la <= hb and lb <= ha else "no")
             out.append({"row": row["label"], "metric": m, "A": ga[m].mean(), "B": gb[m].mean(),
@@ -327,6 +330,9 @@ def compare_with_paper(sweep: Path) -> pd.DataFrame:
     grid = info["grid"]
     if not grid.get("paper"):
         raise TableError(f"{sweep}: grid {grid['name']!r} names no paper table")
+    if "epdms" in runs:
+        from . import navhard_tables
+        return navhard_tables.compare_with_paper(sweep)
     paper = pd.read_csv(PAPER_DIR / grid["paper"]).set_index("method")
     changes = changes_vs_baseline(sweep, info)
     baseline = next(r for r in grid["rows"] if not r.get("context"))

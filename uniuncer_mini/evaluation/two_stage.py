@@ -2,7 +2,9 @@
 analogue) on the groups of `navhard`, and its table:
 
     python -m uniuncer_mini.evaluation.two_stage --groups 20      # the reference plans (expert, constant velocity, standing still)
-    python -m uniuncer_mini.evaluation.two_stage --groups 20 --train-groups 2000   # and trained planners (TRAINED)
+
+Trained planners (the ego-status MLP, the instrument rows, mini SparseDrive and DiffusionDrive)
+are scored here by runs with RunConfig.benchmark = "navhard": grids navhard_main, navhard_ablation.
 
 Stage 1: each half of a group (the frame at t and its companion 0.5 s earlier) as the stage-1
 sensor renders it; the planner's 8-pose plan is tracked and scored with its agents reacting; the
@@ -16,35 +18,42 @@ agents reacting), and a candidate is the frame that run reaches 4 s later, rende
 (stage2) sensor. The planner plans again there; each candidate's score weighs by the distance from
 the planner's planned stage-1 endpoint to the candidate's start (epdms.aggregate).
 per_scene arrays follow issue 10's contract: sub_NC ... sub_EC, stage, group, half, distance, and
-score (each scene's EPDMS under the filter's variant).
+score (each scene's EPDMS under the filter's variant), plan (N, 8, 2). A group's stage-1 frames are
+observed as navhard.samples observes them (the same random stream), its candidates after them.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import pickle
+import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from ..experiment.train import planning_anchors, train
+from ..files import atomic_write
 from ..geometry import to_frame
-from ..models.baselines import EgoMLP, constant_velocity
-from ..models.interface import BATCH_KEYS, to_batch
-from ..models.model import InstrumentPlanner, ModelConfig
+from ..models.baselines import constant_velocity
+from ..models.interface import predict_plans
 from ..world.config import WorldConfig
-from ..world.dataset import stack
+from ..world.dataset import cache_dir, stack
 from ..world.observe import observe
 from ..world.scenario import RawScene
 from .epdms import FILTER_VARIANTS, SUB_METRICS, aggregate, epdms, human_filter
-from .navhard import (FUTURE, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, route, samples,
-                      score_plan, track_plan)
+from .navhard import (FUTURE, NAVHARD_STREAM, PLAN_TIMES, build_groups, centre_poses, drive, frame_at, plan_poses, route, score_plan,
+                      track_plan)
 from .scorer import ego_progress
 
 CANDIDATE_SPEEDS = (0.8, 1.0, 1.2)       # the expert's pace, scaled
 CANDIDATE_OFFSETS = (-1.0, 0.0, 1.0)     # m to the left of the expert's path, reached linearly by 4 s
-Planner = Callable[[dict], np.ndarray]   # an observed sample (world arrays of one scene) -> plan (8, 2)
+PREPARED_FORMAT = "navhard_prepared_1"   # bump when the candidates or references change
+PREPARE_CHUNK = 10                       # groups a preparing process takes at once
+Planner = Callable[[dict], np.ndarray]   # observed frames (stacked like a world dataset) -> plans (N, 8, 2)
 
 
 @dataclass
@@ -109,43 +118,78 @@ def candidates(group: RawScene, half: int) -> list[Candidate]:
     return out
 
 
-def prepare(groups: list[RawScene], progress: bool = True) -> list[dict[int, PreparedHalf]]:
+def _prepare_chunk(chunk: list[RawScene]) -> list[dict[int, PreparedHalf]]:
+    return [{half: PreparedHalf(reference(g, g.current - half), candidates(g, half)) for half in (0, 1)} for g in chunk]
+
+
+def prepare(groups: list[RawScene], progress: bool = True, workers: int | None = None) -> list[dict[int, PreparedHalf]]:
     """Per group, half -> its reference and candidates: the planner-independent part of the
-    evaluation, made once for all the planners scored on these groups."""
-    return [{half: PreparedHalf(reference(g, g.current - half), candidates(g, half)) for half in (0, 1)}
-            for g in tqdm(groups, desc="stage-2 candidates", unit="group", disable=not progress)]
+    evaluation, made once for all the planners scored on these groups (in parallel processes,
+    default one per core up to 2)."""
+    workers = workers or min(os.cpu_count() or 1, 2 if len(groups) >= 8 else 1)
+    chunks = [groups[a:a + PREPARE_CHUNK] for a in range(0, len(groups), PREPARE_CHUNK)]
+    bar = tqdm(total=len(groups), desc="stage-2 candidates", unit="group", disable=not progress)
+    out = []
+    with contextlib.ExitStack() as stack_:
+        pool = stack_.enter_context(ProcessPoolExecutor(workers)) if workers > 1 else None
+        for part in (pool.map(_prepare_chunk, chunks) if pool else map(_prepare_chunk, chunks)):
+            out += part
+            bar.update(len(part))
+    bar.close()
+    return out
 
 
-def _plan_and_score(planner: Planner, run: RawScene, now: int, ref: Reference, cfg: WorldConfig, rng, stage2: bool,
-                    previous=None):
-    """(the planner's sub-metrics, its plan, its tracked states) at record `now` of a run."""
-    plan = np.asarray(planner(observe(frame_at(run, now), cfg, rng, stage2)), float)
-    sub, states = score_plan(plan, run, now, ref.best_progress, previous)
-    return sub, states, plan
+def benchmark_groups(cfg: WorldConfig, n: int, seed: int, progress: bool = True):
+    """(groups, prepared) of groups 0..n-1 of world seed `seed`: what every planner scored on them
+    shares, the preparation cached beside the world datasets (it costs about a second a group)."""
+    groups = build_groups(cfg, seed, range(n))
+    path = cache_dir() / f"navhard_prepared_{n}_s{seed}_{cfg.cache_key(seed, PREPARED_FORMAT, n)}.pkl"
+    if path.exists():
+        try:
+            return groups, pickle.loads(path.read_bytes())
+        except Exception as err:   # truncated or from other code: prepare again
+            print(f"warning: {path} is unreadable ({type(err).__name__}); preparing again", file=sys.stderr)
+    prepared = prepare(groups, progress)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(pickle.dumps(prepared)))
+    return groups, prepared
+
+
+def _score(plan, run: RawScene, now: int, ref: Reference, previous=None):
+    """(sub-metrics, tracked states) of a plan at record `now` of a run."""
+    return score_plan(np.asarray(plan, float), run, now, ref.best_progress, previous)
 
 
 def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: int = 0, progress: bool = True,
              prepared: list | None = None, filter_variant: str = "recomputed") -> tuple[dict, dict]:
     """(metrics in %, per-scene arrays) of a planner over the groups (epdms.aggregate); prepared:
     `prepare(groups)`, made here when not given; filter_variant: the human filter's ("recomputed"
-    or "columns")."""
+    or "columns"). The planner plans every frame of a group at once (one batch)."""
     if filter_variant not in FILTER_VARIANTS:
         raise ValueError(f"filter_variant must be one of {FILTER_VARIANTS}, got {filter_variant!r}")
     prepared = prepare(groups, progress) if prepared is None else prepared
-    rows, subs, experts = [], [], []   # (stage, group, half, distance), the planner's and the expert's sub-metrics
+    rows, subs, experts, planned = [], [], [], []   # (stage, group, half, distance), the planner's and the expert's
+                                                    # sub-metrics, the plans
     for g, group in enumerate(tqdm(groups, desc="two-stage", unit="group", disable=not progress)):
+        halves = (1, 0)   # the companion first: its plan is the one 0.5 s before the frame at t
+        observed = []
+        for half in halves:   # the stage-1 frame first: it is navhard.samples' observation of it
+            rng = np.random.default_rng([seed, NAVHARD_STREAM, g, half])
+            observed.append(observe(frame_at(group, group.current - half), cfg, rng, False))
+            observed += [observe(frame_at(c.run, c.now), cfg, rng, True) for c in prepared[g][half].candidates]
+        plans = iter(np.asarray(planner(stack(observed)), float))
         previous = None
-        for half in (1, 0):   # the companion first: its plan is the one 0.5 s before the frame at t
-            rng = np.random.default_rng([seed, g, half])
+        for half in halves:
             ready = prepared[g][half]
-            sub, previous, plan = _plan_and_score(planner, group, group.current - half, ready.reference, cfg, rng,
-                                                  False, previous)
+            plan = next(plans)
+            sub, previous = _score(plan, group, group.current - half, ready.reference, previous)
             rows.append((1, g, half, np.nan))
             subs.append(sub)
             experts.append(ready.reference.expert)
+            planned.append(plan)
             for c in ready.candidates:
                 rows.append((2, g, half, float(np.linalg.norm(plan[-1] - c.start))))
-                subs.append(_plan_and_score(planner, c.run, c.now, c.reference, cfg, rng, True)[0])
+                planned.append(next(plans))
+                subs.append(_score(planned[-1], c.run, c.now, c.reference)[0])
                 experts.append(None)
     stage, group_index, half_index, distance = (np.array(column) for column in zip(*rows))
     sub = {m: np.array([s[m] for s in subs], float) for m in SUB_METRICS}
@@ -157,49 +201,21 @@ def evaluate(planner: Planner, groups: list[RawScene], cfg: WorldConfig, seed: i
     for m in SUB_METRICS:
         sub[m][first] = filtered[m]
     per_scene = {"stage": stage, "group": group_index, "half": half_index, "distance": distance, "score": score,
-                 **{f"sub_{m}": v for m, v in sub.items()}}
+                 **{f"sub_{m}": v for m, v in sub.items()}, "plan": np.array(planned, np.float32)}
     return aggregate(per_scene), per_scene
+
+
+def model_planner(model) -> Planner:
+    """A planner of models.interface (trained, 8-pose plans) as the benchmark calls it."""
+    return lambda data: predict_plans(model, data)
 
 
 def reference_planners() -> dict[str, Planner]:
     """Planners that need no training: the expert's own future (an upper bound: it reads the
     future), constant velocity (the ego's current velocity extrapolated), standing still."""
-    return {"expert": lambda sample: sample["ego_future"][:, :2],
-            "constant velocity": lambda sample: constant_velocity(sample["ego_status"][None], FUTURE)[0],
-            "standing still": lambda sample: np.zeros((FUTURE, 2))}
-
-
-TRAINED = ("ego-status MLP", "planner on ground truth", "planner on the sensor's vertices")
-
-
-def trained_planner(kind: str, cfg: WorldConfig, seed: int, groups: int, epochs: int | None = None,
-                    progress: bool = True) -> Planner:
-    """A planner of TRAINED with 4 s plans, trained on both frames of `groups` groups of world seed
-    `seed` (keep it apart from the evaluation's), a tenth of them held out to choose the best
-    epoch: the ego-status MLP (baselines.EgoMLP, default 30 epochs), or the model's planner on the
-    ground truth or on the sensor's vertices (model.InstrumentPlanner, the open-loop ladder's
-    instrument rows, default 12 epochs)."""
-    if kind not in TRAINED:
-        raise ValueError(f"kind must be one of {TRAINED}, got {kind!r}")
-    data = samples(cfg, seed, range(groups))
-    n_val = max(2, len(data["raster"]) // 10)
-    torch.manual_seed(seed)
-    if kind == TRAINED[0]:
-        model, schedule = EgoMLP(horizon=FUTURE), dict(epochs=30, planner_epochs=0, batch_size=64, lr=2e-3)
-    else:
-        perception = "ground_truth" if kind == TRAINED[1] else "sensor"
-        model = InstrumentPlanner(ModelConfig(perception=perception), planning_anchors(data, 6, seed))
-        schedule = dict(epochs=12, planner_epochs=0, batch_size=32, lr=2e-3)
-    schedule["epochs"] = schedule["epochs"] if epochs is None else epochs
-    train(model, {k: v[n_val:] for k, v in data.items()}, {k: v[:n_val] for k, v in data.items()}, schedule, seed,
-          progress=progress)
-    model.eval()
-
-    def plan(sample):
-        batch = to_batch(stack([{k: sample[k] for k in BATCH_KEYS}]), slice(0, 1))  # the dataset's dtypes
-        with torch.no_grad():
-            return model.select_plan(model(batch), batch["command"])[0].numpy()
-    return plan
+    return {"expert": lambda data: data["ego_future"][..., :2],
+            "constant velocity": lambda data: constant_velocity(data["ego_status"], FUTURE),
+            "standing still": lambda data: np.zeros((len(data["ego_status"]), FUTURE, 2))}
 
 
 def table(results: dict[str, dict], filter_variant: str = "recomputed") -> str:
@@ -226,30 +242,18 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="world seed of the groups (default 0)")
     parser.add_argument("--filter", choices=FILTER_VARIANTS, default="recomputed",
                         help="the human filter's devkit variant (default recomputed)")
-    parser.add_argument("--train-groups", type=int, default=0,
-                        help="also train and score the planners of TRAINED on this many groups of world seed SEED + 1")
-    parser.add_argument("--train-epochs", type=int,
-                        help="epochs of every trained planner (default: 30 the MLP, 12 the others)")
     parser.add_argument("--planners", nargs="+", help="score only these planners (names as in the table)")
     args = parser.parse_args(argv)
     if args.groups < 1:
         parser.error(f"--groups must be >= 1, got {args.groups}")
-    if args.train_groups < 0 or args.train_groups == 1:
-        parser.error(f"--train-groups must be 0 (none) or >= 2, got {args.train_groups}")
-    if args.train_epochs is not None and args.train_epochs < 1:
-        parser.error(f"--train-epochs must be >= 1, got {args.train_epochs}")
-    known = list(reference_planners()) + list(TRAINED)
+    known = list(reference_planners())
     unknown = [p for p in args.planners or () if p not in known]
     if unknown:
         parser.error(f"--planners: unknown {unknown[0]!r} (known: {', '.join(known)})")
     cfg = WorldConfig()
-    groups = build_groups(cfg, args.seed, range(args.groups))
-    prepared = prepare(groups)
+    groups, prepared = benchmark_groups(cfg, args.groups, args.seed)
     wanted = set(args.planners or known)
     planners = {name: p for name, p in reference_planners().items() if name in wanted}
-    for kind in TRAINED if args.train_groups else ():
-        if kind in wanted:
-            planners[kind] = trained_planner(kind, cfg, args.seed + 1, args.train_groups, args.train_epochs)
     results = {name: evaluate(planner, groups, cfg, args.seed, prepared=prepared, filter_variant=args.filter)[0]
                for name, planner in planners.items()}
     print(table(results, args.filter))

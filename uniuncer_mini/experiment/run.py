@@ -5,6 +5,8 @@
 The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, per_scene.npz
 (per test scene and step: L2, collisions, the plan; the same with the prefix hard_ for the hard
 split) and, last and only for a run that finished, metrics.json (hard_... for the hard split).
+A run with benchmark="navhard" learns 4 s plans and is scored on the two-stage benchmark instead
+(evaluation.two_stage: per_scene.npz and metrics.json in issue 10's contract, EPDMS in %).
 The notebook 03_train_and_evaluate calls the same run_experiment.
 """
 from __future__ import annotations
@@ -19,8 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..evaluation.evaluate import evaluate
+from ..evaluation import two_stage
+from ..evaluation.evaluate import efficiency, evaluate
 from ..evaluation.metrics import HARD_PREFIX
+from ..evaluation.navhard import training_frames
 from ..files import atomic_write, write_json
 from ..models.baselines import ConstantVelocity, EgoMLP
 from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
@@ -43,8 +47,16 @@ def run_id(cfg: RunConfig) -> str:
 def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     """Train, validation and test scenes of the run's preset, and a hard test split as large as
     the test split, of stage2 scenes (the hard sensor's artefacts): independent random streams of
-    the world (data_seed, +1, +2, +3), shared by every row and seed that uses the same world and preset."""
+    the world (data_seed, +1, +2, +3), shared by every row and seed that uses the same world and preset.
+    On the two-stage benchmark: frames with 4 s futures to train on, and the groups to score on."""
     world = cfg.world_config()
+    if cfg.benchmark == "navhard":
+        out = {"planner": training_frames(world, max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes")),
+                                          cfg.data_seed, progress),
+               "val": training_frames(world, cfg.resolved("val_scenes"), cfg.data_seed + 1, progress),
+               "groups": two_stage.benchmark_groups(world, cfg.resolved("test_scenes"), cfg.data_seed + 2, progress)}
+        out["train"] = {k: v[:cfg.resolved("train_scenes")] for k, v in out["planner"].items()}
+        return out
     sizes = {"train": max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes")), "val": cfg.resolved("val_scenes"),
              "test": cfg.resolved("test_scenes"), "hard": cfg.resolved("test_scenes")}
     out = {part: dataset(world, sizes[part], cfg.data_seed + offset, "stage1", progress=progress)
@@ -69,9 +81,9 @@ def build_model(cfg: RunConfig, train_data: dict | None = None, anchors: torch.T
     """The run's planner (models.interface), untrained; the model's planners need their
     planning anchors: from train_data, or given (a checkpoint's shape)."""
     if cfg.planner == "constant_velocity":
-        return ConstantVelocity()
+        return ConstantVelocity(cfg.horizon)
     if cfg.planner == "ego_mlp":
-        return EgoMLP()
+        return EgoMLP(horizon=cfg.horizon)
     if anchors is None and cfg.planner == "diffusiondrive":
         anchors = trajectory_anchors(train_data, DIFFUSION_ANCHORS, cfg.seed)
     elif anchors is None:
@@ -115,13 +127,10 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
                         data["planner"])
     t_train = time.perf_counter()
-    metrics, per_scene = evaluate(model, data["test"])
-    hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"])
-    metrics.update(hard_metrics)
-    per_scene.update(hard_per_scene)
+    metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
     metrics.update({
-        "run_id": run_id(cfg), "schedule": cfg.schedule, "test_scenes": len(data["test"]["raster"]), "train_scenes": len(data["train"]["raster"]),
+        "run_id": run_id(cfg), "schedule": cfg.schedule, "train_scenes": len(data["train"]["raster"]),
         "planner_scenes": len(data["planner"]["raster"]) if cfg.schedule["planner_epochs"] else 0,
         "train_steps": summary.get("steps", 0), "best_val_l2_avg": summary.get("best_val_l2_avg"),
         "data_s": t_data - t_start, "train_s": t_train - t_data, "eval_s": t_end - t_train, "total_s": t_end - t_start,
@@ -131,6 +140,20 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **per_scene), suffix=".tmp.npz")
         write_json(run_dir / "metrics.json", metrics)
     return metrics
+
+
+def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dict, dict]:
+    """(metrics, per-scene arrays) of a trained planner on the run's benchmark: open loop on the
+    test and the hard split, or the two-stage EPDMS on the groups (and its speed on the validation
+    frames); test_scenes: the scenes (groups) scored."""
+    if cfg.benchmark == "navhard":
+        groups, prepared = data["groups"]
+        metrics, per_scene = two_stage.evaluate(two_stage.model_planner(model), groups, cfg.world_config(),
+                                                cfg.data_seed + 2, progress, prepared)
+        return metrics | efficiency(model, data["val"]) | {"test_scenes": len(groups), "human_filter": "recomputed"}, per_scene
+    metrics, per_scene = evaluate(model, data["test"])
+    hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"])
+    return metrics | hard_metrics | {"test_scenes": len(data["test"]["raster"])}, per_scene | hard_per_scene
 
 
 def evaluate_hard(model, hard: dict) -> tuple[dict, dict]:
@@ -159,6 +182,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m uniuncer_mini.experiment.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=CHOICES["preset"], help="data size and schedule (default quick)")
+    p.add_argument("--benchmark", choices=CHOICES["benchmark"], help="open_loop (default) or navhard (two-stage EPDMS)")
     p.add_argument("--seed", type=int, help="model initialisation and batch order (default 0)")
     p.add_argument("--out", type=Path, help="run folder (config.json, metrics.json, log.csv, checkpoints)")
     p.add_argument("--config", type=Path, help="JSON file of RunConfig fields; flags given here override it")
@@ -203,7 +227,7 @@ def main(argv=None) -> int:
     except NonFiniteLoss as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    print(json.dumps({k: v for k, v in metrics.items() if k.startswith(("l2_", "col_")) and "step" not in k},
+    print(json.dumps({k: v for k, v in metrics.items() if k.startswith(("l2_", "col_", "epdms")) and "step" not in k},
                      indent=None))
     if cfg.out:
         print(f"wrote {cfg.out}/metrics.json")

@@ -11,12 +11,14 @@ import types
 import typing
 from dataclasses import dataclass, field
 
+from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
 from ..models.fusion import FUSION_INPUTS
 from ..models.gate import GATE_TARGETS
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.model import PLANNER_READS, ModelConfig
 from ..models.planner import PERCEPTION_SOURCES
 from ..world.config import ConfigError, WorldConfig
+from ..world.observe import N_FUT
 
 PLANNERS = ("sparsedrive", "diffusiondrive", "constant_velocity", "ego_mlp")
 LEARNED_PLANNERS = PLANNERS[:2]  # planners that read perception (the model's, or an instrument row's)
@@ -24,6 +26,7 @@ DIFFUSION_STATUS = ("current", "history")
 DYNAMIC_VERTICES = ("corners_centre", "centre")
 UNCERTAINTY_SOURCES = ("predicted", "oracle")
 DEVICES = ("cpu", "cuda")
+BENCHMARKS = ("open_loop", "navhard")
 
 # Data and schedule of each preset. The test scenes are the same for every row and seed of a
 # preset (data_seed), so rows can be compared paired, scene by scene.
@@ -35,9 +38,19 @@ PRESETS = {
     "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=16,
                   batch_size=32, lr=2e-3),
 }
+# The two-stage benchmark's presets: its frames have 4 s futures (so the perception stage learns
+# from other scenes than the open-loop ones), test_scenes counts groups (20 scored scenes each:
+# two stage-1 frames and their stage-2 candidates), and a run must fit in about 6 minutes.
+NAVHARD_PRESETS = {
+    "smoke": dict(PRESETS["smoke"], test_scenes=2),
+    "quick": dict(PRESETS["quick"], test_scenes=40),
+    "paper": dict(train_scenes=2000, planner_scenes=4000, val_scenes=200, test_scenes=100, epochs=6, planner_epochs=8,
+                  batch_size=32, lr=2e-3),
+}
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
-           "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES}
+           "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
+           "benchmark": BENCHMARKS}
 
 
 @dataclass(frozen=True)
@@ -65,6 +78,8 @@ class RunConfig:
     planner_ensemble: int = 1        # planners from their own initialisations, trained together; >1: the plan
                                      # is the mean of theirs (less spread between seeds, K times the planner's cost)
     # --- the experiment --------------------------------------------------------------------------
+    benchmark: str = "open_loop"     # "open_loop": 3 s plans scored by L2 and collisions (Tab. 1, 4), or "navhard":
+                                     # 4 s plans scored by the two-stage EPDMS (Tab. 2, 3; NAVHARD_PRESETS)
     preset: str = "quick"            # data size and schedule: "smoke" (tests), "quick" (minutes), "paper" (reference)
     seed: int = 0                    # model initialisation and batch order
     data_seed: int = 0               # world scenes: train (stream data_seed), val (+1), test (+2)
@@ -86,13 +101,19 @@ class RunConfig:
         validate(self)
 
     def resolved(self, name: str):
-        """The value of a preset field: the override, else the preset's."""
+        """The value of a preset field: the override, else the preset's (of the run's benchmark)."""
         value = getattr(self, name)
-        return PRESETS[self.preset][name] if value is None else value
+        presets = NAVHARD_PRESETS if self.benchmark == "navhard" else PRESETS
+        return presets[self.preset][name] if value is None else value
 
     @property
     def schedule(self) -> dict:
         return {name: self.resolved(name) for name in PRESETS[self.preset]}
+
+    @property
+    def horizon(self) -> int:
+        """Waypoints of a plan at 2 Hz: 6 (3 s) open loop, 8 (4 s) on the two-stage benchmark."""
+        return NAVHARD_FUTURE if self.benchmark == "navhard" else N_FUT
 
     def model_config(self) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(ModelConfig)}

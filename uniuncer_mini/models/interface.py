@@ -33,7 +33,7 @@ def to_batch(data: dict, index, device: str = "cpu") -> dict:
 
 @torch.no_grad()
 def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") -> np.ndarray:
-    """(N, 6, 2) plans for the expert's command of every scene."""
+    """(N, T, 2) plans for the expert's command of every scene."""
     model.eval()
     plans = []
     for start in range(0, len(data["raster"]), batch_size):
@@ -43,7 +43,7 @@ def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") 
 
 
 def select_plan(out: dict, command: torch.Tensor) -> torch.Tensor:
-    """(B, 6, 2): the highest-scoring mode among those of the given command."""
+    """(B, T, 2): the highest-scoring mode among those of the given command."""
     i = torch.arange(len(command))
     traj, logits = out["trajectories"][i, command.long()], out["mode_logits"][i, command.long()]
     return traj[i, logits.argmax(-1)]

@@ -129,7 +129,13 @@ def cache_dir() -> Path:
 
 def dataset(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", progress: bool = True) -> dict:
     """The dataset for (config, seed, split, n), from the cache when it was made before."""
-    path = cache_dir() / f"{split}_{n_scenes}_s{seed}_{cfg.cache_key(seed, split, n_scenes)}.npz"
+    return cached(cfg, n_scenes, seed, split, lambda: generate(cfg, n_scenes, seed, split, progress=progress))
+
+
+def cached(cfg: WorldConfig, n_scenes: int, seed: int, kind: str, make) -> dict:
+    """make() (a dataset dict of arrays) for (config, seed, kind, n), from the cache when it was made
+    before; kind names what make builds (a split, or another benchmark's frames)."""
+    path = cache_dir() / f"{kind}_{n_scenes}_s{seed}_{cfg.cache_key(seed, kind, n_scenes)}.npz"
     if path.exists():
         try:
             return load(path)[0]
@@ -137,8 +143,8 @@ def dataset(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", p
             print(f"warning: the world cache entry {path} is unreadable ({type(err).__name__}); regenerating it",
                   file=sys.stderr)
             path.unlink(missing_ok=True)
-    data = generate(cfg, n_scenes, seed, split, progress=progress)
-    save(data, path, {"world": cfg.to_dict(), "seed": seed, "split": split, "n_scenes": n_scenes})
+    data = make()
+    save(data, path, {"world": cfg.to_dict(), "seed": seed, "split": kind, "n_scenes": n_scenes})
     return data
 
 
