@@ -31,6 +31,7 @@ bench: $(STAMP)
 	-$(BIN)/python benchmarks/world_hashes.py  # reports a changed world; another CPU may round differently, so go on
 	$(BIN)/python benchmarks/world_speed.py
 	$(BIN)/python benchmarks/model_speed.py --budgets
+	$(BIN)/python benchmarks/navhard_speed.py
 
 clean-cache:
 	rm -rf .cache

@@ -54,15 +54,20 @@ print(f"{info['grid']['name']}: {len(runs)} finished runs, seeds {info['seeds']}
 # `python -m ablations hard-split SWEEP`).
 
 # %%
-for name in ("tab4", "tab4_hard", "tab1", "tab1_hard", "tab5", "uncertainty", "uncertainty_hard"):
+for name in ("navhard", "tab4", "tab4_hard", "tab1", "tab1_hard", "tab5", "uncertainty", "uncertainty_hard"):
     if name in written:
         display(Markdown(f"### {name}\n" + written[name]["markdown"]))
 
 # %% [markdown]
+# On the two-stage benchmark (grids `navhard_main`, `navhard_ablation`) the first table is the
+# paper's Tab. 2 / Tab. 3 layout instead: per row a stage-1 and a stage-2 line of the nine
+# sub-metrics and the stage EPDMS, and the final EPDMS with its change vs the baseline (resampling
+# groups).
+#
 # ## Each metric, row by row
 # Bars are our rows' means over seeds, error bars one standard deviation, dots the single seeds;
-# red diamonds the paper's value of the row it stands for (the paper's scale is nuScenes', not
-# this world's: compare the pattern across rows, not the heights). Dashed lines are the context
+# red diamonds the paper's value of the row it stands for (the paper's scale is nuScenes' or
+# Navhard's, not this world's: compare the pattern across rows, not the heights). Dashed lines are the context
 # rows: the shortcuts (constant velocity, ego status alone) and the instruments (the planner on
 # the sensor's vertices, with the true b, on ground truth), so a bar below the ego-status line
 # uses what the model perceives, and the gap to the ground-truth line is what perception leaves.
@@ -77,9 +82,29 @@ labels = {r["name"]: r["label"] for r in rows}
 present = set(runs["row"])
 order = [r["name"] for r in rows if r["name"] in present and not r.get("context")]
 context = [r["name"] for r in rows if r["name"] in present and r.get("context")]
-paper = pd.read_csv(PAPER_DIR / info["grid"]["paper"]).set_index("method") if info["grid"].get("paper") else None
+paper = pd.read_csv(PAPER_DIR / info["grid"]["paper"]) if info["grid"].get("paper") else None
 paper_row = {r["name"]: r.get("paper_row") for r in rows}
-metrics = ["l2_1s", "l2_2s", "l2_3s", "l2_avg", "col_1s", "col_2s", "col_3s", "col_avg"]
+two_stage = "epdms" in runs
+if two_stage:
+    metrics = ["epdms", "epdms_stage1", "epdms_stage2", "stage1_NC", "stage1_DAC", "stage1_EP", "stage2_NC", "stage2_DAC"]
+else:
+    metrics = ["l2_1s", "l2_2s", "l2_3s", "l2_avg", "col_1s", "col_2s", "col_3s", "col_avg"]
+
+
+def paper_value(method, metric):
+    """The paper's value of a metric for a method (NaN where its table has none)."""
+    if paper is None:
+        return np.nan
+    if not two_stage:
+        table = paper.set_index("method")
+        return table.loc[method, metric] if method in table.index and metric in table else np.nan
+    stage = "Stage 2" if metric.startswith(("stage2", "epdms_stage2")) else "Stage 1"
+    column = {"epdms": "epdms", "epdms_stage1": "epdms_stage", "epdms_stage2": "epdms_stage"}.get(
+        metric, metric.split("_", 1)[-1].lower())
+    match = paper[(paper["method"] == method) & (paper["stage"] == stage)]
+    return float(match[column].iloc[0]) if len(match) and column in match else np.nan
+
+
 styles = ["--", ":", "-.", (0, (5, 1)), (0, (1, 1)), (0, (3, 1, 1, 1))]
 fig, axes = plt.subplots(2, 4, figsize=(15, 7), sharex=True)
 for ax, metric in zip(axes.ravel(), metrics):
@@ -90,12 +115,14 @@ for ax, metric in zip(axes.ravel(), metrics):
     for i, name in enumerate(order):
         values = runs.loc[runs["row"] == name, metric]
         ax.scatter(np.full(len(values), i), values, color="k", s=8, zorder=3)
-        if paper is not None and paper_row[name] in paper.index and metric in paper:
-            ax.scatter([i], [paper.loc[paper_row[name], metric]], marker="D", color="tab:red", s=22, zorder=4,
+        if paper_value(paper_row[name], metric) == paper_value(paper_row[name], metric):   # not NaN
+            ax.scatter([i], [paper_value(paper_row[name], metric)], marker="D", color="tab:red", s=22, zorder=4,
                        label="paper" if i == 0 else None)
     for k, name in enumerate(context):
         ax.axhline(grouped.mean()[name], color=f"C{k + 1}", ls=styles[k % len(styles)], lw=1.2, label=labels[name])
     ax.set_title(metric + (" (m)" if metric.startswith("l2") else " (%)"))
+    if two_stage:
+        ax.set_ylim(0, 100)
     ax.set_xticks(x, [labels[n] for n in order], rotation=35, ha="right", fontsize=7)
 handles, names = axes[0, 0].get_legend_handles_labels()
 if handles:

@@ -69,6 +69,8 @@ def test_the_shipped_grids_load():
     ('title = "t"\n[[rows]]\nlabel = "no name"\n', "row 1: key 'name'"),
     ('title = "t"\nrows = 3\n', "needs at least one"),
     ('title = \n', "not valid TOML"),
+    ('title = "t"\nbenchmark = "carla"\n[[rows]]\nname = "a"\n', "key 'benchmark' must be one of"),
+    ('title = "t"\n[[rows]]\nname = "a"\nbenchmark = "navhard"\n', "key 'benchmark' is the grid's"),
 ])
 def test_malformed_grid_names_file_row_and_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"

@@ -51,6 +51,7 @@ def test_two_groups_aggregate_as_computed_by_hand():
     s1 = {(0, 0): s[0], (0, 1): s[3], (1, 0): s[6], (1, 1): s[8]}
     groups = [0.5 * (s1[g, 0] * s2[g, 0] + s1[g, 1] * s2[g, 1]) for g in (0, 1)]
     metrics = E.aggregate(per_scene)
+    np.testing.assert_allclose(E.group_scores(per_scene), groups)   # what the tables resample
     assert metrics["epdms"] == pytest.approx(100 * np.mean(groups))
     assert metrics["epdms_stage1"] == pytest.approx(100 * np.mean(list(s1.values())))
     assert metrics["epdms_stage2"] == pytest.approx(100 * np.mean(list(s2.values())))

@@ -145,3 +145,20 @@ def test_comfort_of_the_trajectory_and_of_consecutive_plans():
     steady = drive(speed=10.0)
     assert scores(steady, road(), previous=drive(speed=10.0, x0=-5.0))["EC"] == 1.0
     assert scores(steady, road(), previous=drive(speed=12.0, x0=-6.0, accel=-2.0))["EC"] == 0.0  # 2 m/s^2 apart
+
+
+def test_lane_distances_skip_only_lanes_out_of_reach():
+    """Against brute force (every point to every vertex of densely resampled lines): the
+    distances up to `reach` are exact; lanes out of reach are inf."""
+    rng = np.random.default_rng(0)
+    lines = [np.cumsum(rng.normal(0, 1, (30, 2)), 0) + rng.uniform(-40, 40, 2) for _ in range(12)]
+    points = rng.uniform(-20, 20, (60, 2))
+    dense = [np.concatenate([np.linspace(a, b, 200) for a, b in zip(line[:-1], line[1:])]) for line in lines]
+    brute = np.stack([np.linalg.norm(points[:, None] - d[None], axis=-1).min(1) for d in dense], 1)
+    reach = 3.0
+    dist, _ = S.lane_distances(points, lines, reach)
+    near = brute <= reach
+    assert near.any() and (~near).any()
+    np.testing.assert_allclose(dist[near], brute[near], atol=1e-3)
+    assert (dist[~near] > reach - 1e-3).all()
+    np.testing.assert_allclose(S.lane_distances(points, lines)[0], brute, atol=1e-3)

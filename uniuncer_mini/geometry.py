@@ -38,8 +38,20 @@ def box_to_vertices(boxes: np.ndarray) -> np.ndarray:
 
 def polygons_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Separating-axis test for convex quadrilaterals a (..., 4, 2) and b (..., 4, 2), broadcast;
-    True where they intersect (touching counts)."""
+    True where they intersect (touching counts). Pairs whose circumscribing circles (about the
+    corners' mean) are apart cannot intersect and skip the test."""
     a, b = np.broadcast_arrays(a, b)
+    ca, cb = a.mean(-2), b.mean(-2)
+    reach = np.linalg.norm(a - ca[..., None, :], axis=-1).max(-1) + np.linalg.norm(b - cb[..., None, :], axis=-1).max(-1)
+    near = np.linalg.norm(ca - cb, axis=-1) <= reach + 1e-9
+    overlap = np.zeros(a.shape[:-2], dtype=bool)
+    if near.any():
+        overlap[near] = _separating_axes_overlap(a[near], b[near])
+    return overlap
+
+
+def _separating_axes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """polygons_overlap's test itself, for (N, 4, 2) pairs."""
     overlap = np.ones(a.shape[:-2], dtype=bool)
     for poly in (a, b):
         edges = poly[..., NEXT_CORNER, :] - poly

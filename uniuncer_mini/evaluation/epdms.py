@@ -44,7 +44,8 @@ def human_filter(agent: dict, expert: dict, variant: str = "recomputed") -> tupl
 
 def stage2_weights(distance: np.ndarray) -> np.ndarray:
     """Normalised weights of one half's stage-2 candidates at these distances (m)."""
-    w = np.exp(-np.square(np.asarray(distance, float)) / (2 * KERNEL_VARIANCE))
+    with np.errstate(under="ignore"):   # a candidate metres away weighs 0
+        w = np.exp(-np.square(np.asarray(distance, float)) / (2 * KERNEL_VARIANCE))
     return np.full(len(w), 1 / len(w)) if w.sum() < VANISHED else w / w.sum()
 
 
