@@ -88,7 +88,11 @@ def _agent_speeds(scene: ScoringScene, dt: float) -> np.ndarray:
 def nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where each point (N, 2) is nearest the polyline (P, 2): (N,) distance, (N,) segment index k
     and (N,) fraction t along segment k."""
-    a, seg = line[:-1], np.diff(line, axis=0)                               # (S, 2)
+    return _nearest_on_segments(points, line[:-1], np.diff(line, axis=0))
+
+
+def _nearest_on_segments(points: np.ndarray, a: np.ndarray, seg: np.ndarray):
+    """nearest_on_polyline for segments from a (S, 2) along seg (S, 2)."""
     rel = points[:, None] - a                                               # (N, S, 2)
     t = np.clip(np.einsum("nsd,sd->ns", rel, seg) / np.maximum(np.einsum("sd,sd->s", seg, seg), 1e-12), 0, 1)
     off = rel - t[..., None] * seg
@@ -99,16 +103,18 @@ def nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarra
 
 def lane_distances(points: np.ndarray, lines: list, reach: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """(N, L) distance of each point to each polyline, and (N, L) the polyline's heading at the
-    nearest point (rad); a polyline whose bounding box is farther than `reach` from every point is
-    skipped (distance inf), so distances up to `reach` are exact."""
+    nearest point (rad). Segments whose bounding box is farther than `reach` from every point are
+    skipped (a polyline with none left: distance inf), so distances up to `reach` (and their
+    headings) are exact, and larger ones stay larger than `reach`."""
     dist, heading = np.full((len(points), len(lines)), np.inf), np.zeros((len(points), len(lines)))
     low, high = points.min(0) - reach, points.max(0) + reach
     for j, line in enumerate(lines):
-        if ((line.max(0) < low) | (line.min(0) > high)).any():
+        a, seg = line[:-1], np.diff(line, axis=0)
+        kept = np.flatnonzero(~((np.maximum(a, line[1:]) < low) | (np.minimum(a, line[1:]) > high)).any(1))
+        if not len(kept):
             continue
-        dist[:, j], k, _ = nearest_on_polyline(points, line)
-        seg = np.diff(line, axis=0)
-        heading[:, j] = np.arctan2(seg[k, 1], seg[k, 0])
+        dist[:, j], k, _ = _nearest_on_segments(points, a[kept], seg[kept])
+        heading[:, j] = np.arctan2(seg[kept[k], 1], seg[kept[k], 0])
     return dist, heading
 
 
@@ -199,7 +205,7 @@ def time_to_collision_within_bound(states, scene, agents, hit, straddling, in_in
 
 def lane_keeping(states: np.ndarray, scene: ScoringScene, in_intersection: np.ndarray) -> float:
     centre = ego_corners(states).mean(1)
-    far = lane_distances(centre, [scene.route])[0][:, 0] > LK_DISTANCE
+    far = lane_distances(centre, [scene.route], LK_DISTANCE)[0][:, 0] > LK_DISTANCE
     run = 0
     for t in range(len(states)):
         if in_intersection[t]:
