@@ -130,8 +130,8 @@ def prepare(groups: list[RawScene], progress: bool = True, workers: int | None =
     chunks = [groups[a:a + PREPARE_CHUNK] for a in range(0, len(groups), PREPARE_CHUNK)]
     bar = tqdm(total=len(groups), desc="stage-2 candidates", unit="group", disable=not progress)
     out = []
-    with contextlib.ExitStack() as stack_:
-        pool = stack_.enter_context(ProcessPoolExecutor(workers)) if workers > 1 else None
+    with contextlib.ExitStack() as resources:
+        pool = resources.enter_context(ProcessPoolExecutor(workers)) if workers > 1 else None
         for part in (pool.map(_prepare_chunk, chunks) if pool else map(_prepare_chunk, chunks)):
             out += part
             bar.update(len(part))
