@@ -65,8 +65,9 @@ def stage_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, flags: di
             cells = {name: ("✓" if row["config"].get(flag) else "") for flag, name in flags.items()}
             nums = {"n_seeds": len(g), "stage": stage}
             for m in SUB_METRICS:
-                cells[m] = f"{g[f'stage{stage}_{m}'].mean():.1f}"
-                nums[m] = g[f"stage{stage}_{m}"].mean()
+                values = g[f"stage{stage}_{m}"]
+                cells[m] = f"{values.mean():.1f}"
+                nums[m], nums[m + "_sd"] = values.mean(), float(values.std(ddof=1)) if len(g) > 1 else 0.0
             for key, name in ((f"epdms_stage{stage}", "EPDMS (stage)"), ("epdms", "EPDMS")):
                 sd = float(g[key].std(ddof=1)) if len(g) > 1 else 0.0
                 shown = stage == 1 or name == "EPDMS (stage)"
@@ -107,7 +108,7 @@ def compile_tables(sweep: Path, info: dict, runs: pd.DataFrame) -> dict:
     seeds = sorted(runs["seed"].unique())
     caption = (f"{{layout}}: {info['grid']['title']}. Mean over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
                f"{int(runs['test_scenes'].max())} groups, preset {info['preset']}, human filter on stage 1: "
-               f"{runs['human_filter'].iloc[0]} variant. Sub-metrics and EPDMS in %; EPDMS mean ± s.d. over seeds; "
+               f"{runs['human_filter'].iloc[0]} variant. Sub-metrics (means over seeds; their s.d. in the csv) and EPDMS in %; EPDMS mean ± s.d.; "
                "Δ: change of the final EPDMS vs the baseline row in % [paired bootstrap 95 % interval over groups, "
                "seeds paired]; * where the interval excludes 0.")
     flags = {f: name for f, name in FLAG_COLUMNS.items() if any(r["config"].get(f) for r in info["grid"]["rows"])}
