@@ -11,7 +11,8 @@ import numpy as np
 import pandas as pd
 
 from .epdms import SUB_METRICS, group_scores
-from .tables import FLAG_COLUMNS, PAPER_DIR, TableError, _change, _fmt, _write, load_sweep, paired_bootstrap
+from .tables import (FLAG_COLUMNS, PAPER_DIR, TableError, _change, _fmt, _write, load_sweep, paired_changes,
+                     pairs_table)
 
 SCORES = ("epdms", "epdms_stage1", "epdms_stage2")
 
@@ -34,19 +35,7 @@ def per_group_scores(run_folder: Path) -> np.ndarray:
 def epdms_changes(sweep: Path, info: dict, baseline: str | None = None) -> pd.DataFrame:
     """Per row: relative change (%) of the final EPDMS vs the baseline row (default: the grid's first
     non-context row) and its paired bootstrap 95 % interval over groups."""
-    rows = info["grid"]["rows"]
-    baseline = baseline or next(r["name"] for r in rows if not r.get("context"))
-    out = {}
-    for row in rows:
-        seeds = [s for s in info["seeds"] if all((sweep / "runs" / f"{n}__seed{s}" / "per_scene.npz").exists()
-                                                 for n in (row["name"], baseline))]
-        if not seeds:
-            continue
-        ours = np.stack([per_group_scores(sweep / "runs" / f"{row['name']}__seed{s}") for s in seeds])
-        base = np.stack([per_group_scores(sweep / "runs" / f"{baseline}__seed{s}") for s in seeds])
-        rel, lo, hi = paired_bootstrap(ours, base)
-        out[row["name"]] = {"d_epdms": rel, "d_epdms_lo": lo, "d_epdms_hi": hi}
-    return pd.DataFrame(out).T
+    return paired_changes(sweep, info, lambda folder: {"epdms": per_group_scores(folder)}, baseline)
 
 
 def stage_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, flags: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -85,22 +74,6 @@ def stage_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, flags: di
     return pd.DataFrame(display).T, pd.DataFrame(numeric).T
 
 
-def pairs_table(sweep: Path, info: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Rows that name another row in `versus`: the change of the final EPDMS, paired bootstrap over groups."""
-    labels = {r["name"]: r["label"] for r in info["grid"]["rows"]}
-    display, numeric = {}, {}
-    for row in info["grid"]["rows"]:
-        if not row.get("versus"):
-            continue
-        changes = epdms_changes(sweep, info, row["versus"])
-        if row["name"] in changes.index:
-            c = changes.loc[row["name"]]
-            display[row["label"]] = {"versus": labels[row["versus"]],
-                                     "Δ EPDMS %": _change(c["d_epdms"], c["d_epdms_lo"], c["d_epdms_hi"])}
-            numeric[row["label"]] = {"versus": row["versus"], **c.to_dict()}
-    return pd.DataFrame(display).T, pd.DataFrame(numeric).T
-
-
 def compile_tables(sweep: Path, info: dict, runs: pd.DataFrame) -> dict:
     """Write the sweep's tables: `navhard` (Tab. 2 / Tab. 3 layout, a flag column for each module
     the grid turns on) and `pairs`; returns {name: {"markdown", "display", "numeric"}}."""
@@ -116,7 +89,7 @@ def compile_tables(sweep: Path, info: dict, runs: pd.DataFrame) -> dict:
     best = {"EPDMS": numeric.loc[numeric["stage"] == 1, "epdms"].idxmax()} if len(numeric) > 2 else {}
     written = {"navhard": _write(sweep / "tables", "navhard", display, numeric, best,
                                  caption.format(layout="Tab. 2 / Tab. 3 layout"))}
-    display, numeric = pairs_table(sweep, info)
+    display, numeric = pairs_table(sweep, info, epdms_changes, {"epdms": "Δ EPDMS %"})
     if not display.empty:
         written["pairs"] = _write(sweep / "tables", "pairs", display, numeric, {}, caption.format(layout="Pairs"))
     return written

@@ -88,7 +88,15 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = BOOTSTRAP_SAMP
 
 def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None, prefix: str = "") -> pd.DataFrame:
     """Per row: relative change (%) of l2_avg and col_avg vs the baseline row (default: the grid's
-    first non-context row), paired bootstrap CI; prefix: HARD_PREFIX for the hard split."""
+    first non-context row), paired bootstrap CI over test scenes; prefix: HARD_PREFIX for the hard split."""
+    return paired_changes(sweep, info, lambda folder: per_scene_averages(folder, prefix), baseline)
+
+
+def paired_changes(sweep: Path, info: dict, per_unit, baseline: str | None = None) -> pd.DataFrame:
+    """Per row: d_<metric>, d_<metric>_lo, d_<metric>_hi, the relative change (%) vs the baseline
+    row (default: the grid's first non-context row) with its paired bootstrap 95 % interval;
+    per_unit(run folder) -> {metric: (units,) per-unit values whose mean is the metric} (test
+    scenes, or two-stage groups), resampled paired over units and seeds."""
     rows = info["grid"]["rows"]
     baseline = baseline or next(r["name"] for r in rows if not r.get("context"))
     out = {}
@@ -97,10 +105,10 @@ def changes_vs_baseline(sweep: Path, info: dict, baseline: str | None = None, pr
                                                  for n in (row["name"], baseline))]
         if not seeds:
             continue
-        ours = [per_scene_averages(sweep / "runs" / f"{row['name']}__seed{s}", prefix) for s in seeds]
-        base = [per_scene_averages(sweep / "runs" / f"{baseline}__seed{s}", prefix) for s in seeds]
+        ours = [per_unit(sweep / "runs" / f"{row['name']}__seed{s}") for s in seeds]
+        base = [per_unit(sweep / "runs" / f"{baseline}__seed{s}") for s in seeds]
         cells = {}
-        for metric in ("l2_avg", "col_avg"):
+        for metric in ours[0]:
             rel, lo, hi = paired_bootstrap(np.stack([o[metric] for o in ours]), np.stack([b[metric] for b in base]))
             cells.update({f"d_{metric}": rel, f"d_{metric}_lo": lo, f"d_{metric}_hi": hi})
         out[row["name"]] = cells
@@ -276,21 +284,24 @@ def ladder_table(sweep: Path, info: dict, runs: pd.DataFrame, digits: int = 3) -
     return pd.DataFrame(display).T, pd.DataFrame(numeric).T
 
 
-def pairs_table(sweep: Path, info: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
+def pairs_table(sweep: Path, info: dict, changes=changes_vs_baseline,
+                columns: dict | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Rows that name another row in `versus` (e.g. the sensor with its true b vs without): the
-    change of the averages, paired bootstrap over test scenes."""
+    change of the averages, paired bootstrap; changes(sweep, info, baseline) gives them (default
+    over test scenes), columns: metric -> column name (default l2_avg, col_avg)."""
+    columns = columns or {m: f"Δ {m} %" for m in ("l2_avg", "col_avg")}
     labels = {r["name"]: r["label"] for r in info["grid"]["rows"]}
     display, numeric = {}, {}
     for row in info["grid"]["rows"]:
         other = row.get("versus")
         if not other:
             continue
-        changes = changes_vs_baseline(sweep, info, other)
-        if row["name"] not in changes.index:
+        versus = changes(sweep, info, other)
+        if row["name"] not in versus.index:
             continue
-        c = changes.loc[row["name"]]
-        display[row["label"]] = {"versus": labels[other], **{f"Δ {m} %": _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
-                                                             for m in ("l2_avg", "col_avg")}}
+        c = versus.loc[row["name"]]
+        display[row["label"]] = {"versus": labels[other], **{name: _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
+                                                             for m, name in columns.items()}}
         numeric[row["label"]] = {"versus": other, **c.to_dict()}
     return pd.DataFrame(display).T, pd.DataFrame(numeric).T
 
