@@ -31,7 +31,7 @@ from uniuncer_mini.evaluation.metrics import HARD_PREFIX
 from uniuncer_mini.experiment.run import score_hard_split
 from uniuncer_mini.experiment.runconfig import LEARNED_PLANNERS, RunConfig
 from uniuncer_mini.files import write_json
-from uniuncer_mini.world.config import ConfigError
+from uniuncer_mini.world.config import DATASET_FORMAT, ConfigError
 
 from . import cluster
 from .grid import Grid
@@ -88,8 +88,9 @@ def is_complete(run: Run) -> bool:
         return False
     expected = run.config.to_dict()
     config = {**RunConfig().to_dict(), **config, "out": expected["out"]}
-    # the schedule too: a preset whose epochs or scene counts changed since makes the run stale
+    # the schedule and the world's format too: a preset or a generator changed since makes the run stale
     return (config == expected and metrics.get("schedule") == run.config.schedule
+            and metrics.get("dataset_format") == DATASET_FORMAT
             and all(k in metrics for k in REQUIRED_METRICS[run.config.benchmark]))
 
 

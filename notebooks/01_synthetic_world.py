@@ -71,11 +71,17 @@ axes[0].legend(fontsize=7, loc="lower left");
 # compensated). Every vertex leaves evidence whose intensity fades as its noise scale grows: the
 # sides of a vehicle that face the ego are bright, its far sides faint, occluded parts and worn
 # paint fainter still; a blob marks each centre. Stop lines appear in channel 3 while their light
-# is red or yellow.
+# is red or yellow. The last two channels are a velocity sensor (Doppler-like, as a radar grid
+# has): at each agent's rendered centre, its measured vx and vy as an amount of evidence
+# 1.5 (1 + v / 16 m/s), so summing an agent's pixels reads its velocity. Positions alone cannot
+# tell what an agent is doing now: the world's cars brake and turn between frames, so even their
+# true past centres miss the current velocity by 0.4-0.8 m/s.
 
 # %%
-fig, axes = plt.subplots(3, 4, figsize=(11, 8.5))
+fig, axes = plt.subplots(4, 4, figsize=(11, 11))
 draw_raster(axes, tour, cfg)
+for ax in axes.ravel()[len(tour["raster"]):]:
+    ax.axis("off")
 fig.tight_layout()
 
 # %% [markdown]

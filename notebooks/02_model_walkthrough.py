@@ -93,7 +93,7 @@ with torch.no_grad():
     temporal = model._temporal(raster)
     out = model(batch)
 shapes = {
-    "raster (B, 12, H, W)": raster.shape, "BEV tokens (B, 8x8, d)": tokens.shape,
+    "raster (B, 14, H, W)": raster.shape, "BEV tokens (B, 8x8, d)": tokens.shape,
     "fine features for proposals": fine.shape, "agent proposals (B, Q_a, d)": agent_queries.shape,
     "temporal features (B, N_tq, T, d)": temporal.shape, "map queries (B, Q_m, d)": out["map_query"].shape,
     "map mu (B, Q_m, 20, 2)": out["map_mu"].shape, "map b": out["map_b"].shape if out["map_b"] is not None else None,

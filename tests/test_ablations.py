@@ -14,6 +14,7 @@ import pytest
 from ablations import __main__ as cli
 from ablations.grid import GridError, available, load_grid
 from ablations.runner import Run, is_complete, plan_runs, run_sweep, sweep_lock
+from uniuncer_mini.world.config import DATASET_FORMAT
 
 ROOT = Path(__file__).resolve().parent.parent
 TWO_ROWS = """title = "two rows"
@@ -190,7 +191,7 @@ def test_when_every_run_fails_the_cause_is_the_last_line(tmp_path, two_rows, mon
     assert "2 run(s) failed" in last and "baseline__seed0: ValueError: the cause" in last
 
 
-def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, monkeypatch):
+def test_a_run_made_under_an_older_preset_or_world_is_not_complete(tmp_path, two_rows, monkeypatch):
     from ablations import runner
     from uniuncer_mini.experiment.runconfig import PRESETS
     from uniuncer_mini.files import write_json
@@ -198,11 +199,14 @@ def test_a_run_made_under_an_older_preset_is_not_complete(tmp_path, two_rows, mo
     run.folder.mkdir(parents=True)
     write_json(run.folder / "config.json", run.config.to_dict())
     metrics = {k: 1.0 for k in runner.REQUIRED_METRICS["open_loop"]}
-    write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
+    current = {**metrics, "schedule": run.config.schedule, "dataset_format": DATASET_FORMAT}
+    write_json(run.folder / "metrics.json", current)
     assert is_complete(run)
     write_json(run.folder / "metrics.json", metrics)                   # made before runs recorded it
     assert not is_complete(run)
-    write_json(run.folder / "metrics.json", {**metrics, "schedule": run.config.schedule})
+    write_json(run.folder / "metrics.json", {**current, "dataset_format": DATASET_FORMAT - 1})  # an older world
+    assert not is_complete(run)
+    write_json(run.folder / "metrics.json", current)
     monkeypatch.setitem(PRESETS, "smoke", {**PRESETS["smoke"], "planner_epochs": 5})  # the preset changed since
     assert not is_complete(run)
 
@@ -215,7 +219,7 @@ def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(t
     older = {k: v for k, v in run.config.to_dict().items() if k != "planner_ensemble"}
     write_json(run.folder / "config.json", {**older, "out": "/elsewhere/runs/baseline__seed0"})
     write_json(run.folder / "metrics.json", {**{k: 1.0 for k in runner.REQUIRED_METRICS["open_loop"]},
-                                             "schedule": run.config.schedule})
+                                             "schedule": run.config.schedule, "dataset_format": DATASET_FORMAT})
     assert is_complete(run)
     write_json(run.folder / "config.json", {**older, "planner_ensemble": 3})  # a field set otherwise
     assert not is_complete(run)

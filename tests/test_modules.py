@@ -18,6 +18,7 @@ from uniuncer_mini.models.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTI
 from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
+from uniuncer_mini.world.sensor import CHANNELS
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +225,7 @@ def test_agent_patches_are_the_raster_pixels_around_the_centre():
     it (rows along x, columns along y), read directly by index; outside the raster it is 0."""
     patch = AgentPatch(d=8)
     cfg = WorldConfig()
-    raster = torch.rand(2, 12, *cfg.grid_shape)
+    raster = torch.rand(2, len(CHANNELS), *cfg.grid_shape)
     i, j = torch.tensor([[30, 5], [12, 40]]), torch.tensor([[20, 60], [33, 2]])   # (B, A) pixel indices
     centre = torch.stack([cfg.bev_x[0] + (i + 0.5) * cfg.resolution, cfg.bev_y[0] + (j + 0.5) * cfg.resolution], -1)
     patches = patch.patches(raster, centre.float())                   # (B * A, C, P, P)

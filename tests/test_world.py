@@ -10,6 +10,7 @@ from uniuncer_mini.geometry import box_to_vertices, ego_box_corners, points_in_a
 from uniuncer_mini.world.config import ConfigError, WorldConfig
 from uniuncer_mini.world import dataset as world
 from uniuncer_mini.world.observe import driving_command
+from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_RANGE
 
 
 def test_same_seed_same_arrays_other_seed_other_scenes():
@@ -77,6 +78,45 @@ def test_stored_noise_scale_is_the_one_used(world500, hard200, branch):
             sel = (scale >= lo) & (scale <= hi)
             ml = np.mean(np.abs(err[sel]))          # Laplace MLE of b for a known zero location
             assert abs(ml / np.mean(scale[sel]) - 1) < 0.1, (lo, hi)
+
+
+def test_measured_velocity_noise_is_the_stated_laplace(world500, hard200):
+    """The velocity sensor's error is Laplace with scale velocity_noise x the centre's b: the ML
+    scale of the standardised residuals is 1, within 10 %."""
+    cfg = WorldConfig()
+    for data in (world500, hard200):
+        valid = data["agent_class"] >= 0
+        err = (data["agent_velocity_measured"] - data["agent_velocity"])[valid].reshape(-1)
+        scale = cfg.velocity_noise * data["agent_scale"][..., 4, :][valid].reshape(-1)
+        assert abs(np.mean(np.abs(err / scale)) - 1) < 0.1
+
+
+def test_velocity_channels_hold_each_measured_velocity():
+    """Without noise the sensor measures the true velocity, and summing the velocity channels over
+    the 4 x 4 pixels around an agent's centre and decoding 1.5 (1 + v / VELOCITY_RANGE) gives it
+    back within the uint8 quantisation (4 pixels, each at most one level low)."""
+    cfg = WorldConfig(noise_mult=0.0)
+    data = world.generate(cfg, 40, seed=3, progress=False)
+    valid = data["agent_class"] >= 0
+    np.testing.assert_array_equal(data["agent_velocity_measured"][valid], data["agent_velocity"][valid])
+    first = CHANNELS.index("velocity_x_t0")
+    channels = data["raster"][:, first:first + 2].astype(float)
+    level = VELOCITY_RANGE / 1.5 / (255 / 3.0)              # m/s per uint8 level
+    checked = 0
+    for s, a in zip(*np.nonzero(valid)):
+        centre = data["agent_box"][s, a, :2]
+        others = data["agent_box"][s, valid[s], :2]
+        u = (centre - (cfg.bev_x[0], cfg.bev_y[0])) / cfg.resolution - 0.5
+        i, j = np.floor(u).astype(int)
+        isolated = (np.linalg.norm(others - centre, axis=1) < 4 * cfg.resolution).sum() == 1
+        if not (isolated and 1 <= i < cfg.grid_shape[0] - 2 and 1 <= j < cfg.grid_shape[1] - 2):
+            continue
+        amount = channels[s, :, i - 1:i + 3, j - 1:j + 3].sum((1, 2)) / (255 / 3.0)
+        decoded = (amount / 1.5 - 1) * VELOCITY_RANGE
+        error = decoded - data["agent_velocity"][s, a]
+        assert np.all(error <= 1e-3) and np.all(error > -4 * level - 1e-3), (s, a, error)
+        checked += 1
+    assert checked > 100
 
 
 def test_noise_grows_with_range_occlusion_and_hidden_sides(world500):

@@ -30,7 +30,7 @@ from ..models.baselines import ConstantVelocity, EgoMLP
 from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
 from ..models.losses import NonFiniteLoss
 from ..models.model import InstrumentPlanner, MiniSparseDrive
-from ..world.config import ConfigError
+from ..world.config import DATASET_FORMAT, ConfigError
 from ..world.dataset import dataset
 from .runconfig import CHOICES, RunConfig
 from .train import planning_anchors, train, trajectory_anchors
@@ -130,7 +130,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
     metrics.update({
-        "run_id": run_id(cfg), "schedule": cfg.schedule, "train_scenes": len(data["train"]["raster"]),
+        "run_id": run_id(cfg), "schedule": cfg.schedule, "dataset_format": DATASET_FORMAT, "train_scenes": len(data["train"]["raster"]),
         "planner_scenes": len(data["planner"]["raster"]) if cfg.schedule["planner_epochs"] else 0,
         "train_steps": summary.get("steps", 0), "best_val_l2_avg": summary.get("best_val_l2_avg"),
         "data_s": t_data - t_start, "train_s": t_train - t_data, "eval_s": t_end - t_train, "total_s": t_end - t_start,

@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
-              "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity")
+              "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity",
+              "agent_velocity_measured")
 
 
 def to_batch(data: dict, index, device: str = "cpu") -> dict:

@@ -1,7 +1,7 @@
 """mini SparseDrive with the three UniUncer modules, each behind its own flag, and the instrument
 planner that reads its perception straight from the dataset.
 
-    raster (current frame + vehicles / vulnerable at t-1, t-2) -> BEV encoder -> 64 tokens (8 x 8),
+    raster (current frame + vehicles / vulnerable at t-1, t-2 + velocity channels) -> BEV encoder -> 64 tokens (8 x 8),
         and a 16 x 16 grid of agent proposals
         -> map decoder   -> map queries   -> class + LaplaceHead (20 vertices)                  [s_uncer: b]
         -> agent decoder -> agent queries -> class + LaplaceHead (box -> 4 corners + centre)   [d_uncer: b]
@@ -37,8 +37,8 @@ from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
                       PlannerEnsemble, dataset_perception, decoder)
 
-CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9]  # map channels, vehicles + vulnerable at t0, t-1, t-2
-MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was
+CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9, 12, 13]  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
+MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was, how it moves now
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
@@ -184,7 +184,7 @@ class PlanningModel(nn.Module):
 
 
 class AgentPatch(nn.Module):
-    """An agent seen up close: a patch of the dynamic channels (t0, t-1, t-2), PATCH x PATCH raster
+    """An agent seen up close: a patch of the dynamic channels (t0, t-1, t-2, velocity), PATCH x PATCH raster
     pixels in the ego frame around a centre, through a small CNN -> (B, A, d). The encoder's 3 m
     cells are too coarse for an agent's heading (a car is 2.4 x 6 pixels) and its motion (at
     10 m/s, 7 pixels per frame); a patch shows both, and how faint the agent's evidence is."""
@@ -310,7 +310,7 @@ class MiniSparseDrive(PlanningModel):
                                      batch["agent_vertices"], False)
 
     def forward(self, batch: dict) -> dict:
-        """batch: raster (B, 12, H, W) in [0, 1], ego_status (B, 4, 8); with ground truth
+        """batch: raster (B, 14, H, W) in [0, 1], ego_status (B, 4, 8); with ground truth
         (map_class, map_points, agent_class, agent_vertices, *_scale) the predictions are also
         matched to it (for the losses, the metrics and oracle uncertainty)."""
         out = self._perceive(batch["raster"])

@@ -53,14 +53,15 @@ def one_hot_prob(cls: torch.Tensor, n_classes: int) -> torch.Tensor:
 def dataset_perception(batch: dict, source: str, with_scale: bool = False) -> dict:
     """The perception an instrument row sees, straight from the dataset: "ground_truth" (the true
     values of what the heads are trained to output) or "sensor" (the vertices as the sensor
-    rendered them; classes and velocities as they are, the sensor adds no noise to them); with
+    rendered them, velocities as the velocity sensor measured them, classes as they are); with
     with_scale also the world's true b of every vertex."""
     if source not in PERCEPTION_SOURCES[1:]:
         raise ValueError(f"source must be one of {PERCEPTION_SOURCES[1:]}, got {source!r}")
     noisy = source == "sensor"
     out = {"map_points": batch["map_noisy" if noisy else "map_points"], "map_prob": one_hot_prob(batch["map_class"], MAP_CLASSES),
            "agent_vertices": batch["agent_noisy" if noisy else "agent_vertices"],
-           "agent_prob": one_hot_prob(batch["agent_class"], AGENT_CLASSES), "agent_velocity": batch["agent_velocity"]}
+           "agent_prob": one_hot_prob(batch["agent_class"], AGENT_CLASSES),
+           "agent_velocity": batch["agent_velocity_measured" if noisy else "agent_velocity"]}
     if with_scale:
         out.update(map_b=batch["map_scale"], agent_b=batch["agent_scale"])
     return out

@@ -37,6 +37,7 @@ class WorldConfig:
     hidden_side_gain: float = 1.5    # scale multiplier is 1 + this for vehicle corners on sides facing away
     worn_paint: float = 0.15         # share of lane-divider and crossing vertices on worn paint (faint evidence)
     worn_noise_gain: float = 2.0     # scale multiplier is 1 + this on worn paint
+    velocity_noise: float = 0.4      # (1/s) an agent's measured (Doppler-like) velocity has Laplace scale (m/s) this times its centre's b (m)
     # --- stage2 ("hard") split: renderer-like artefacts -------------------------------------------
     stage2_noise_mult: float = 2.0   # all scales multiplied by this in stage2
     artefact_rate: float = 0.3       # per agent: probability of a smeared or duplicated rendering in stage2
@@ -77,7 +78,7 @@ class WorldConfig:
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-DATASET_FORMAT = 3  # bump when the generator changes what a given config and seed produce
+DATASET_FORMAT = 4  # bump when the generator changes what a given config and seed produce
 
 
 def _is_number(v) -> bool:

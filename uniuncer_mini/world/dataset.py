@@ -25,7 +25,7 @@ from .scenario import build_scenes
 
 # name: (shape per scene, unit / meaning). A = max_agents, M = max_map_elements, L = max_lanes.
 ARRAYS = {
-    "raster": ("(12, H, W) uint8", "BEV raster, channels sensor.CHANNELS, 0..255 evidence; rows along x, columns along y"),
+    "raster": ("(14, H, W) uint8", "BEV raster, channels sensor.CHANNELS, 0..255 evidence; rows along x, columns along y"),
     "ego_status": ("(4, 8)", "history t-1.5 s..t: command one-hot (left, straight, right, unknown), vx, vy (m/s), ax, ay (m/s^2), own frame"),
     "ego_past": ("(4, 3)", "ego poses x, y (m), yaw (rad) at t-1.5..t in the current ego frame (last = 0)"),
     "ego_future": ("(6, 3)", "expert poses at t+0.5..t+3 s"),
@@ -33,6 +33,7 @@ ARRAYS = {
     "agent_box": ("(A, 5)", "x, y, w, l (m), yaw (rad) at t; padding rows are 0"),
     "agent_class": ("(A,)", "0 car, 1 truck, 2 cyclist, 3 pedestrian, 4 obstacle; -1 padding"),
     "agent_velocity": ("(A, 2)", "vx, vy (m/s) at t"),
+    "agent_velocity_measured": ("(A, 2)", "vx, vy (m/s) as the velocity sensor measured them (the velocity_x_t0, velocity_y_t0 channels)"),
     "agent_size": ("(A, 2)", "w, l (m)"),
     "agent_track_id": ("(A,)", "id of the agent across the history frames (-1 padding)"),
     "agent_vertices": ("(A, 5, 2)", "true BEV vertices: 4 corners (front-left, front-right, rear-right, rear-left) + centre"),

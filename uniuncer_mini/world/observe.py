@@ -10,7 +10,7 @@ from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import CHANNELS, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
+from .sensor import CHANNELS, VELOCITY_RANGE, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
 
 N_POINTS = 20          # vertices per map element / lane centre line
 N_HIST, N_FUT = 4, 6
@@ -204,6 +204,15 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
 
     sample["raster"] = _render(rng, cfg, sample, n, poses[keep], raw.classes[keep], mcls, m_noisy, m_scale, phantoms,
                                stage2)
+    # drawn last, so every other array is what the world without a velocity sensor drew
+    measured = sample["agent_velocity"][:n] + rng.laplace(0.0, cfg.velocity_noise * scale[:, 4])
+    sample["agent_velocity_measured"] = pad(measured)
+    duplicates = np.flatnonzero(artefact == 2)[:len(phantoms)]
+    phantom_velocity = np.zeros((len(phantoms), 2))
+    phantom_velocity[:len(duplicates)] = measured[duplicates]   # a duplicate moves as its agent; a phantom stands
+    first = CHANNELS.index("velocity_x_t0")
+    sample["raster"][first:first + 2] = _render_velocity(cfg, np.concatenate([noisy[:, 4], phantoms[:, :2]]),
+                                                          np.concatenate([measured, phantom_velocity]))
     sample["layout"], sample["event"] = np.int8(raw.layout), np.int8(raw.event)
     return sample
 
@@ -212,6 +221,16 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
     out = np.full((size,) + np.shape(x)[1:], fill, dtype=dtype)
     out[:len(x)] = x[:size]
     return out
+
+
+def _render_velocity(cfg, centre, velocity) -> np.ndarray:
+    """The two velocity channels: at each rendered centre, evidence 1.5 (1 + v / VELOCITY_RANGE) of
+    each velocity component (bilinear splatting keeps the amount, spread over 4 pixels)."""
+    r = Raster(cfg)
+    amount = 1.5 * (1 + np.clip(velocity / VELOCITY_RANGE, -1, 1))
+    for axis in (0, 1):
+        r.points(axis, centre, amount[:, axis])
+    return r.render(2)
 
 
 def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, phantoms, stage2) -> np.ndarray:

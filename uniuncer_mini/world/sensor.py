@@ -7,6 +7,11 @@ ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.n
 
 Every vertex leaves evidence, and its intensity fades as its b grows (`evidence_weight`), so an
 ideal observer of the raster could read b back: a far corner or worn paint is faint, not absent.
+Every agent's velocity is measured too (a Doppler-like sensor, as a radar grid has: the true
+velocity plus Laplace noise of scale WorldConfig.velocity_noise times its centre's b) and splatted
+at its rendered centre into two velocity channels, vx and vy each as the amount of evidence
+1.5 (1 + v / VELOCITY_RANGE), so the sum over an agent's pixels reads its velocity linearly: what
+an agent is doing now, which no history of positions shows once it brakes or turns.
 The rendered vertices are splatted into a BEV raster: rows along x, columns along y,
 raster[c, i, j] covers x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * res, + res).
 """
@@ -19,7 +24,9 @@ from .config import WorldConfig
 
 CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yellow",
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
-            "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0")
+            "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0",
+            "velocity_x_t0", "velocity_y_t0")
+VELOCITY_RANGE = 16.0  # m/s: a velocity channel holds 1.5 (1 + v / this) of evidence at each rendered centre
 SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
 FADE_SCALE = 0.2      # metres: evidence of a vertex with mean scale b has intensity min(1, FADE_SCALE / b)
 FADE_FLOOR = 0.05     # the faintest evidence a vertex leaves
