@@ -12,13 +12,14 @@ from uniuncer_mini.models.gate import UncertaintyGate
 from uniuncer_mini.models.interface import select_plan, to_batch
 from uniuncer_mini.models.losses import planning_terms
 from uniuncer_mini.models.matching import match, vertex_cost
-from uniuncer_mini.models.model import (CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS, AgentPatch,
-                                        InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
-                                        make_planner)
+from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS,
+                                        AgentPatch, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
+                                        make_planner, velocity_readout)
+from uniuncer_mini.models.planner import VELOCITY_UNIT
 from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
-from uniuncer_mini.world.sensor import CHANNELS
+from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_RANGE
 
 
 @pytest.fixture(scope="module")
@@ -234,6 +235,25 @@ def test_agent_patches_are_the_raster_pixels_around_the_centre():
     for b, a in itertools.product(range(2), range(2)):
         expected = padded[b, :, i[b, a]:i[b, a] + 2 * half + 1, j[b, a]:j[b, a] + 2 * half + 1]
         torch.testing.assert_close(patches[b * 2 + a], expected)
+
+
+def test_velocity_readout_decodes_the_velocity_sensor():
+    """At the true centres of a noise-free world, the readout of the window around each isolated
+    agent is its true velocity, within the raster's uint8 quantisation (4 pixels, one level each)."""
+    cfg = WorldConfig(noise_mult=0.0)
+    data = generate(cfg, 30, seed=4, progress=False)
+    raster = torch.as_tensor(data["raster"]).float() / 255
+    centre = torch.as_tensor(data["agent_box"][..., :2])
+    readout = velocity_readout(AgentPatch(d=8).patches(raster, centre)).unflatten(0, centre.shape[:2])
+    valid = torch.as_tensor(data["agent_class"] >= 0)
+    distance = (centre[:, :, None] - centre[:, None]).norm(dim=-1)
+    isolated = valid & ((distance < 5 * cfg.resolution) & valid[:, None]).sum(-1).eq(1)
+    inside = ((centre - BEV_CENTRE).abs() < BEV_HALF - 3 * cfg.resolution).all(-1)
+    pick = isolated & inside
+    assert pick.sum() > 100
+    level = VELOCITY_RANGE / 1.5 / 85 / VELOCITY_UNIT
+    error = readout[pick] - torch.as_tensor(data["agent_velocity"])[pick] / VELOCITY_UNIT
+    assert (error <= 1e-4).all() and (error > -4 * level - 1e-4).all()
 
 
 @pytest.mark.parametrize("flags", [{}, {"s_uncer": True, "d_uncer": True, "uncertainty_source": "oracle"},

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from ..world.observe import N_HIST
+from ..world.sensor import CHANNELS, VELOCITY_RANGE
 from .diffusion import DiffusionPlanner
 from .interface import select_plan
 from .laplace import LaplaceHead
@@ -39,10 +40,12 @@ from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, 
 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9, 12, 13]  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was, how it moves now
+assert [CHANNELS[c] for c in MOTION_CHANNELS[-2:]] == ["velocity_x_t0", "velocity_y_t0"]  # velocity_readout
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
+READOUT = 5                                         # pixels: the window at a predicted centre whose velocity evidence is read
 PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
 
 
@@ -212,6 +215,17 @@ class AgentPatch(nn.Module):
         return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
 
 
+def velocity_readout(patches: torch.Tensor) -> torch.Tensor:
+    """(N, C, P, P) patches of MOTION_CHANNELS -> (N, 2): the velocity sensor's evidence summed over
+    the READOUT x READOUT pixels at the patch centre and decoded as one agent's reading
+    (sensor.VELOCITY_RANGE: 1.5 (1 + v / 16 m/s)), vx, vy in VELOCITY_UNIT. Associating a radar
+    return with a detection by where it lies, as radar-camera fusion does (CenterFusion); the patch
+    CNN alone reads it coarsely, and sees whether the window holds one agent, none or two."""
+    half, r = AgentPatch.PATCH // 2, READOUT // 2
+    amount = patches[:, -2:, half - r:half + r + 1, half - r:half + r + 1].sum((2, 3)) * 3.0  # uint8 level 85 = 1
+    return (amount / 1.5 - 1) * VELOCITY_RANGE / VELOCITY_UNIT
+
+
 class MiniSparseDrive(PlanningModel):
     perceives = True
 
@@ -236,7 +250,7 @@ class MiniSparseDrive(PlanningModel):
         self.agent_head = LaplaceHead(d, 6, self.agent_vertex_count, cfg.d_uncer, cfg.scale_activation, 10.0)
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
-        self.agent_velocity = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, 2))
+        self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 2, d), nn.ReLU(), nn.Linear(d, 2))
         self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
 
     # --- perception -----------------------------------------------------------------------------
@@ -253,7 +267,9 @@ class MiniSparseDrive(PlanningModel):
         wl = torch.exp(box_raw[..., 2:4].clamp(-3, 3)) * box_raw.new_tensor([2.0, 4.5])
         yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
         box = torch.cat([xy, wl, yaw[..., None]], -1)
-        velocity = self.agent_velocity(torch.cat([self.motion_patch(raster, xy), agent_q], -1)) * VELOCITY_UNIT
+        motion = self.motion_patch.patches(raster, xy)
+        seen = torch.cat([self.motion_patch.cnn(motion), velocity_readout(motion)], -1).unflatten(0, xy.shape[:2])
+        velocity = self.agent_velocity(torch.cat([seen, agent_q], -1)) * VELOCITY_UNIT
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
