@@ -250,7 +250,11 @@ class MiniSparseDrive(PlanningModel):
         self.agent_head = LaplaceHead(d, 6, self.agent_vertex_count, cfg.d_uncer, cfg.scale_activation, 10.0)
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
-        self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 2, d), nn.ReLU(), nn.Linear(d, 2))
+        # velocity = correction + trust * readout: (vx, vy) correction and a trust logit, which starts
+        # near 1 so the head begins from what the velocity sensor says where the window holds it
+        self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 2, d), nn.ReLU(), nn.Linear(d, 3))
+        nn.init.constant_(self.agent_velocity[-1].bias, 0.0)
+        nn.init.constant_(self.agent_velocity[-1].bias[2:], 2.0)
         self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
 
     # --- perception -----------------------------------------------------------------------------
@@ -268,8 +272,10 @@ class MiniSparseDrive(PlanningModel):
         yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
         box = torch.cat([xy, wl, yaw[..., None]], -1)
         motion = self.motion_patch.patches(raster, xy)
-        seen = torch.cat([self.motion_patch.cnn(motion), velocity_readout(motion)], -1).unflatten(0, xy.shape[:2])
-        velocity = self.agent_velocity(torch.cat([seen, agent_q], -1)) * VELOCITY_UNIT
+        readout = velocity_readout(motion).unflatten(0, xy.shape[:2])
+        seen = self.motion_patch.cnn(motion).unflatten(0, xy.shape[:2])
+        head = self.agent_velocity(torch.cat([seen, readout, agent_q], -1))
+        velocity = (head[..., :2] + torch.sigmoid(head[..., 2:]) * readout) * VELOCITY_UNIT
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
