@@ -2,11 +2,12 @@
 the agent is? A small CNN (the model's AgentPatch design) on a patch around each true agent centre
 of the paper preset's planner scenes, regressing the true velocity (L1), scored on the test scenes:
 
-    python results/reference/probe_perception/patch_velocity_probe.py FRAMES PATCH RESOLUTION SCENES EPOCHS [--keypoints]
+    python results/reference/probe_perception/patch_velocity_probe.py FRAMES PATCH RESOLUTION SCENES EPOCHS [--keypoints] [--velocity-channels]
 
 FRAMES: 3 (t0, t-1, t-2: what the model's motion patch sees) or 4 (also t-3); PATCH: pixels per
 side; RESOLUTION: metres per patch pixel; --keypoints adds spatial-softmax keypoints at full
-resolution (sub-pixel positions) to the strided features. Prints the mean error norm (m/s) over
+resolution (sub-pixel positions) to the strided features; --velocity-channels adds the velocity
+sensor's two channels (dataset format 4). Prints the mean error norm (m/s) over
 all agents, cars, and agents faster than 3 m/s."""
 import math
 import sys
@@ -21,7 +22,7 @@ from uniuncer_mini.models.model import BEV_CENTRE, BEV_HALF
 
 frames, patch, resolution, scenes, epochs = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 keypoints = "--keypoints" in sys.argv
-channels = [7, 11, 6, 10, 5, 9, 4, 8][:2 * frames]  # vehicles, vulnerable at t0, t-1, t-2, t-3
+channels = [7, 11, 6, 10, 5, 9, 4, 8][:2 * frames] + ([12, 13] if "--velocity-channels" in sys.argv else [])  # vehicles, vulnerable at t0, t-1, t-2, t-3
 torch.set_num_threads(1)
 torch.manual_seed(0)
 data = datasets(RunConfig(preset="paper"), progress=False)
@@ -75,6 +76,8 @@ for _ in range(epochs):
         schedule.step()
 with torch.no_grad():
     error = (net(x_test) - v_test).norm(dim=-1)
-print(f"frames {frames} patch {patch} x {resolution} m keypoints {keypoints}: {len(x_train)} training agents, "
+print(f"frames {frames} patch {patch} x {resolution} m keypoints {keypoints} velocity channels {'--velocity-channels' in sys.argv}: {len(x_train)} training agents, "
       f"error all {error.mean():.3f} cars {error[c_test == 0].mean():.3f} "
       f"faster than 3 m/s {error[v_test.norm(dim=-1) > 3].mean():.3f} m/s ({time.time() - t0:.0f} s)")
+q = torch.tensor([0.25, 0.5, 0.75, 0.9])
+print("quantiles 0.25 / 0.5 / 0.75 / 0.9: cars", error[c_test == 0].quantile(q).numpy().round(3), "all", error.quantile(q).numpy().round(3))
