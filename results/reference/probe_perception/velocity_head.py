@@ -1,7 +1,8 @@
 """Where the learned velocity head loses against the velocity sensor: on the first 300 test scenes
 of a run, over the agents its queries are matched to (the losses' Hungarian matching), the error
 norm (m/s) of the head, of `model.velocity_readout` at the predicted centre, and of the sensor's
-own measurement; how far the predicted centre lies from the rendered and the true centre; per class.
+own measurement; how far the predicted centre lies from the rendered and the true centre; per class;
+and what the readout alone would give with a wider window (the model is trained with READOUT = 5).
 
     python results/reference/probe_perception/velocity_head.py results/reference/main/runs/full__seed1
 """
@@ -12,13 +13,14 @@ import torch
 
 from uniuncer_mini.experiment.run import datasets, load_model
 from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models import model as model_module
 from uniuncer_mini.models.model import VELOCITY_UNIT, velocity_readout
 from uniuncer_mini.models.matching import gather_matched
 
 torch.set_num_threads(1)
 cfg, model = load_model(sys.argv[1])
 test = datasets(cfg, progress=False)["test"]
-rows = []
+rows, windows = [], {w: [] for w in (5, 7, 9, 11)}
 with torch.no_grad():
     for start in range(0, 300, 50):
         batch = to_batch(test, slice(start, start + 50))
@@ -27,6 +29,12 @@ with torch.no_grad():
         xy = out["agent_box"][..., :2]
         read = velocity_readout(model.motion_patch.patches(batch["raster"], xy)).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
         true = batch["agent_velocity"][b, g]
+        patches = model.motion_patch.patches(batch["raster"], xy)
+        for w in windows:
+            model_module.READOUT = w
+            wide = velocity_readout(patches).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
+            windows[w].append((wide[b, q] - true).norm(dim=-1).numpy())
+        model_module.READOUT = 5
         rows.append(np.stack([(out["agent_velocity"][b, q] - true).norm(dim=-1).numpy(),
                               (read[b, q] - true).norm(dim=-1).numpy(),
                               (batch["agent_velocity_measured"][b, g] - true).norm(dim=-1).numpy(),
@@ -46,3 +54,6 @@ for c, name in enumerate(("car", "truck", "cyclist", "pedestrian", "obstacle")):
 near = off_rendered < 0.75
 print(f"  predicted centre within a pixel of the rendered one: {near.mean():.3f} of agents, head mean there "
       f"{head[near].mean():.3f}, elsewhere {head[~near].mean():.3f}")
+for w, errors in windows.items():
+    e = np.concatenate(errors)
+    print(f"  readout alone, {w:2d} x {w:2d} window: mean {e.mean():.3f}, quantiles {np.quantile(e, quantiles).round(3)}")
