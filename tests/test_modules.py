@@ -15,8 +15,7 @@ from uniuncer_mini.models.matching import match, vertex_cost
 from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS,
                                         AgentPatch, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
                                         make_planner, velocity_readout)
-from uniuncer_mini.models.planner import VELOCITY_UNIT
-from uniuncer_mini.models.planner import PlannerEnsemble, dataset_perception
+from uniuncer_mini.models.planner import VELOCITY_UNIT, PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
 from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_RANGE

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from ..world.observe import N_HIST
-from ..world.sensor import CHANNELS, VELOCITY_RANGE
+from ..world.sensor import CHANNELS, SATURATION, velocity_from_evidence
 from .diffusion import DiffusionPlanner
 from .interface import select_plan
 from .laplace import LaplaceHead
@@ -215,15 +215,15 @@ class AgentPatch(nn.Module):
         return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
 
 
-def velocity_readout(patches: torch.Tensor) -> torch.Tensor:
+def velocity_readout(patches: torch.Tensor, window: int = READOUT) -> torch.Tensor:
     """(N, C, P, P) patches of MOTION_CHANNELS -> (N, 2): the velocity sensor's evidence summed over
-    the READOUT x READOUT pixels at the patch centre and decoded as one agent's reading
-    (sensor.VELOCITY_RANGE: 1.5 (1 + v / 16 m/s)), vx, vy in VELOCITY_UNIT. Associating a radar
-    return with a detection by where it lies, as radar-camera fusion does (CenterFusion); the patch
-    CNN alone reads it coarsely, and sees whether the window holds one agent, none or two."""
-    half, r = AgentPatch.PATCH // 2, READOUT // 2
-    amount = patches[:, -2:, half - r:half + r + 1, half - r:half + r + 1].sum((2, 3)) * 3.0  # uint8 level 85 = 1
-    return (amount / 1.5 - 1) * VELOCITY_RANGE / VELOCITY_UNIT
+    the window x window pixels at the patch centre and decoded as one agent's reading
+    (sensor.velocity_from_evidence), vx, vy in VELOCITY_UNIT. Associating a radar return with a
+    detection by where it lies, as radar-camera fusion does (CenterFusion); the patch CNN alone
+    reads it coarsely, and sees whether the window holds one agent, none or two."""
+    half, r = AgentPatch.PATCH // 2, window // 2
+    amount = patches[:, -2:, half - r:half + r + 1, half - r:half + r + 1].sum((2, 3)) * SATURATION  # raster in [0, 1]
+    return velocity_from_evidence(amount) / VELOCITY_UNIT
 
 
 class MiniSparseDrive(PlanningModel):

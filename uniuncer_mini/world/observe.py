@@ -10,7 +10,8 @@ from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import CHANNELS, VELOCITY_RANGE, Raster, evidence_weight, noise_scale, occlusion, visible_sides, worn
+from .sensor import (CHANNELS, Raster, evidence_weight, noise_scale, occlusion, velocity_evidence, visible_sides,
+                     worn)
 
 N_POINTS = 20          # vertices per map element / lane centre line
 N_HIST, N_FUT = 4, 6
@@ -224,10 +225,10 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
 
 
 def _render_velocity(cfg, centre, velocity) -> np.ndarray:
-    """The two velocity channels: at each rendered centre, evidence 1.5 (1 + v / VELOCITY_RANGE) of
-    each velocity component (bilinear splatting keeps the amount, spread over 4 pixels)."""
+    """The two velocity channels: at each rendered centre, sensor.velocity_evidence of each velocity
+    component (bilinear splatting keeps the amount, spread over 4 pixels)."""
     r = Raster(cfg)
-    amount = 1.5 * (1 + np.clip(velocity / VELOCITY_RANGE, -1, 1))
+    amount = velocity_evidence(velocity)
     for axis in (0, 1):
         r.points(axis, centre, amount[:, axis])
     return r.render(2)

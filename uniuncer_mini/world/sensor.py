@@ -27,6 +27,7 @@ CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yell
             "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0",
             "velocity_x_t0", "velocity_y_t0")
 VELOCITY_RANGE = 16.0  # m/s: a velocity channel holds 1.5 (1 + v / this) of evidence at each rendered centre
+SATURATION = 3.0       # evidence that fills a raster pixel (uint8 255)
 SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
 FADE_SCALE = 0.2      # metres: evidence of a vertex with mean scale b has intensity min(1, FADE_SCALE / b)
 FADE_FLOOR = 0.05     # the faintest evidence a vertex leaves
@@ -92,6 +93,16 @@ def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
     return keep
 
 
+def velocity_evidence(velocity: np.ndarray) -> np.ndarray:
+    """The amount of evidence a velocity component v (m/s) leaves in its channel: 1.5 (1 + v / VELOCITY_RANGE)."""
+    return 1.5 * (1 + np.clip(velocity / VELOCITY_RANGE, -1, 1))
+
+
+def velocity_from_evidence(amount):
+    """The inverse of velocity_evidence (numpy or torch), for one reading's whole amount."""
+    return (amount / 1.5 - 1) * VELOCITY_RANGE
+
+
 def _per_item(weight, n: int) -> np.ndarray:
     """A weight given once (scalar) or per item, as an array (n,)."""
     w = np.asarray(weight, float)
@@ -146,4 +157,4 @@ class Raster:
             out = padded.reshape(n_channels, hp, wp)[:, 1:-1, 1:-1].ravel()
         # about 3 samples fall on a pixel a line crosses: a line of full evidence reaches about half
         # the scale, so where lines meet (a corner) their evidence adds up instead of clipping (out >= 0)
-        return np.minimum(out * (255 / 3.0), 255).astype(np.uint8).reshape(n_channels, self.h, self.w)
+        return np.minimum(out * (255 / SATURATION), 255).astype(np.uint8).reshape(n_channels, self.h, self.w)

@@ -13,7 +13,6 @@ import torch
 
 from uniuncer_mini.experiment.run import datasets, load_model
 from uniuncer_mini.models.interface import to_batch
-from uniuncer_mini.models import model as model_module
 from uniuncer_mini.models.model import VELOCITY_UNIT, velocity_readout
 from uniuncer_mini.models.matching import gather_matched
 
@@ -27,14 +26,12 @@ with torch.no_grad():
         out = model(batch)
         b, q, g, _ = gather_matched(out["agent_matches"])
         xy = out["agent_box"][..., :2]
-        read = velocity_readout(model.motion_patch.patches(batch["raster"], xy)).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
-        true = batch["agent_velocity"][b, g]
         patches = model.motion_patch.patches(batch["raster"], xy)
+        read = velocity_readout(patches).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
+        true = batch["agent_velocity"][b, g]
         for w in windows:
-            model_module.READOUT = w
-            wide = velocity_readout(patches).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
+            wide = velocity_readout(patches, w).unflatten(0, xy.shape[:2]) * VELOCITY_UNIT
             windows[w].append((wide[b, q] - true).norm(dim=-1).numpy())
-        model_module.READOUT = 5
         rows.append(np.stack([(out["agent_velocity"][b, q] - true).norm(dim=-1).numpy(),
                               (read[b, q] - true).norm(dim=-1).numpy(),
                               (batch["agent_velocity_measured"][b, g] - true).norm(dim=-1).numpy(),
