@@ -18,7 +18,7 @@ from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, 
 from uniuncer_mini.models.planner import VELOCITY_UNIT, PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
-from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_RANGE
+from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_RANGE
 
 
 @pytest.fixture(scope="module")
@@ -237,22 +237,26 @@ def test_agent_patches_are_the_raster_pixels_around_the_centre():
 
 
 def test_velocity_readout_decodes_the_velocity_sensor():
-    """At the true centres of a noise-free world, the readout of the window around each isolated
-    agent is its true velocity, within the raster's uint8 quantisation (4 pixels, one level each)."""
-    cfg = WorldConfig(noise_mult=0.0)
+    """At the rendered centres of a world, the readout finds every agent's measured velocity within
+    half a uint8 level, where no other rendered centre is nearer (else that agent's); off the
+    raster it finds nothing."""
+    cfg = WorldConfig()
     data = generate(cfg, 30, seed=4, progress=False)
     raster = torch.as_tensor(data["raster"]).float() / 255
-    centre = torch.as_tensor(data["agent_box"][..., :2])
-    readout = velocity_readout(AgentPatch(d=8).patches(raster, centre)).unflatten(0, centre.shape[:2])
+    centre = torch.as_tensor(data["agent_noisy"][:, :, 4])
+    readout = velocity_readout(raster, centre)
     valid = torch.as_tensor(data["agent_class"] >= 0)
     distance = (centre[:, :, None] - centre[:, None]).norm(dim=-1)
-    isolated = valid & ((distance < 5 * cfg.resolution) & valid[:, None]).sum(-1).eq(1)
-    inside = ((centre - BEV_CENTRE).abs() < BEV_HALF - 3 * cfg.resolution).all(-1)
-    pick = isolated & inside
+    alone = valid & ((distance < 2 * VELOCITY_FOOTPRINT) & valid[:, None]).sum(-1).eq(1)
+    inside = ((centre - BEV_CENTRE).abs() < BEV_HALF).all(-1)
+    pick = alone & inside
     assert pick.sum() > 100
-    level = VELOCITY_RANGE / 1.5 / 85 / VELOCITY_UNIT
-    error = readout[pick] - torch.as_tensor(data["agent_velocity"])[pick] / VELOCITY_UNIT
-    assert (error <= 1e-4).all() and (error > -4 * level - 1e-4).all()
+    assert (readout[..., 2][pick] == 1).all()
+    measured = torch.as_tensor(data["agent_velocity_measured"])[pick].clamp(-VELOCITY_RANGE, VELOCITY_RANGE)
+    torch.testing.assert_close(readout[..., :2][pick] * VELOCITY_UNIT, measured, atol=VELOCITY_RANGE / 127 / 2 + 1e-4,
+                               rtol=0)
+    far = velocity_readout(raster, torch.full_like(centre, 100.0))
+    assert (far == 0).all()
 
 
 @pytest.mark.parametrize("flags", [{}, {"s_uncer": True, "d_uncer": True, "uncertainty_source": "oracle"},

@@ -10,7 +10,7 @@ from uniuncer_mini.geometry import box_to_vertices, ego_box_corners, points_in_a
 from uniuncer_mini.world.config import ConfigError, WorldConfig
 from uniuncer_mini.world import dataset as world
 from uniuncer_mini.world.observe import driving_command
-from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_RANGE
+from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_RANGE, velocity_from_levels
 
 
 def test_same_seed_same_arrays_other_seed_other_scenes():
@@ -92,31 +92,31 @@ def test_measured_velocity_noise_is_the_stated_laplace(world500, hard200):
 
 
 def test_velocity_channels_hold_each_measured_velocity():
-    """Without noise the sensor measures the true velocity, and summing the velocity channels over
-    the 4 x 4 pixels around an agent's centre and decoding 1.5 (1 + v / VELOCITY_RANGE) gives it
-    back within the uint8 quantisation (4 pixels, each at most one level low)."""
+    """Without noise the sensor measures the true velocity. Brute force over every pixel: a pixel
+    holds a reading exactly when its centre lies within VELOCITY_FOOTPRINT of a rendered centre
+    (agents, phantoms), and then the true velocity of the nearest agent, within half a level."""
     cfg = WorldConfig(noise_mult=0.0)
-    data = world.generate(cfg, 40, seed=3, progress=False)
+    data = world.generate(cfg, 20, seed=3, progress=False)
     valid = data["agent_class"] >= 0
     np.testing.assert_array_equal(data["agent_velocity_measured"][valid], data["agent_velocity"][valid])
     first = CHANNELS.index("velocity_x_t0")
-    channels = data["raster"][:, first:first + 2].astype(float)
-    level = VELOCITY_RANGE / 1.5 / (255 / 3.0)              # m/s per uint8 level
-    checked = 0
-    for s, a in zip(*np.nonzero(valid)):
-        centre = data["agent_box"][s, a, :2]
-        others = data["agent_box"][s, valid[s], :2]
-        u = (centre - (cfg.bev_x[0], cfg.bev_y[0])) / cfg.resolution - 0.5
-        i, j = np.floor(u).astype(int)
-        isolated = (np.linalg.norm(others - centre, axis=1) < 4 * cfg.resolution).sum() == 1
-        if not (isolated and 1 <= i < cfg.grid_shape[0] - 2 and 1 <= j < cfg.grid_shape[1] - 2):
+    h, w = cfg.grid_shape
+    i, j = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    pixel_centre = np.stack([cfg.bev_x[0] + (i + 0.5) * cfg.resolution, cfg.bev_y[0] + (j + 0.5) * cfg.resolution], -1)
+    half_level = VELOCITY_RANGE / 127 / 2
+    for s in range(len(valid)):
+        assert (data["phantom_kind"][s] < 0).all()                # stage1: every reading is an agent's
+        if not valid[s].any():
+            assert not data["raster"][s, first:first + 2].any()
             continue
-        amount = channels[s, :, i - 1:i + 3, j - 1:j + 3].sum((1, 2)) / (255 / 3.0)
-        decoded = (amount / 1.5 - 1) * VELOCITY_RANGE
-        error = decoded - data["agent_velocity"][s, a]
-        assert np.all(error <= 1e-3) and np.all(error > -4 * level - 1e-3), (s, a, error)
-        checked += 1
-    assert checked > 100
+        centres = data["agent_box"][s, valid[s], :2]
+        dist = np.linalg.norm(pixel_centre[:, :, None] - centres, axis=-1)        # (H, W, N)
+        held = data["raster"][s, first:first + 2]
+        near = dist.min(-1) <= VELOCITY_FOOTPRINT
+        np.testing.assert_array_equal(held[0] > 0, near)
+        read = velocity_from_levels(held[:, near].astype(float)).T
+        true = data["agent_velocity"][s, valid[s]][dist[near].argmin(-1)]
+        assert np.all(np.abs(read - np.clip(true, -VELOCITY_RANGE, VELOCITY_RANGE)) <= half_level + 1e-9), s
 
 
 def test_noise_grows_with_range_occlusion_and_hidden_sides(world500):

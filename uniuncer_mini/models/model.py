@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from ..world.observe import N_HIST
-from ..world.sensor import CHANNELS, SATURATION, velocity_from_evidence
+from ..world.sensor import CHANNELS, velocity_from_levels
 from .diffusion import DiffusionPlanner
 from .interface import select_plan
 from .laplace import LaplaceHead
@@ -40,12 +40,11 @@ from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, 
 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9, 12, 13]  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was, how it moves now
-assert [CHANNELS[c] for c in MOTION_CHANNELS[-2:]] == ["velocity_x_t0", "velocity_y_t0"]  # velocity_readout
+VELOCITY_CHANNELS = [CHANNELS.index("velocity_x_t0"), CHANNELS.index("velocity_y_t0")]
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
-READOUT = 5                                         # pixels: the window at a predicted centre whose velocity evidence is read
 PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
 
 
@@ -215,15 +214,22 @@ class AgentPatch(nn.Module):
         return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
 
 
-def velocity_readout(patches: torch.Tensor, window: int = READOUT) -> torch.Tensor:
-    """(N, C, P, P) patches of MOTION_CHANNELS -> (N, 2): the velocity sensor's evidence summed over
-    the window x window pixels at the patch centre and decoded as one agent's reading
-    (sensor.velocity_from_evidence), vx, vy in VELOCITY_UNIT. Associating a radar return with a
-    detection by where it lies, as radar-camera fusion does (CenterFusion); the patch CNN alone
-    reads it coarsely, and sees whether the window holds one agent, none or two."""
-    half, r = AgentPatch.PATCH // 2, window // 2
-    amount = patches[:, -2:, half - r:half + r + 1, half - r:half + r + 1].sum((2, 3)) * SATURATION  # raster in [0, 1]
-    return velocity_from_evidence(amount) / VELOCITY_UNIT
+def velocity_readout(raster: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+    """raster (B, C, H, W) in [0, 1], centre (B, A, 2) m -> (B, A, 3): the velocity sensor's reading
+    in the pixel under each centre (vx, vy in VELOCITY_UNIT, sensor.velocity_from_levels) and 1 where
+    there is one (else 0, 0, 0). Associating a radar return with a detection by where it lies, as
+    radar-camera fusion does (CenterFusion): the world writes each reading over the pixels near its
+    rendered centre, so a centre predicted within about a metre of it finds it."""
+    B, _, H, W = raster.shape
+    size = raster.new_tensor([H, W])
+    cell = ((centre.detach() - (BEV_CENTRE - BEV_HALF)) / (2 * BEV_HALF) * size).floor()
+    inside = ((cell >= 0) & (cell < size)).all(-1)
+    cell = torch.minimum(cell.clamp(min=0), size - 1).long()
+    pixel = (cell[..., 0] * W + cell[..., 1])[:, None].expand(-1, 2, -1)                  # (B, 2, A)
+    level = (raster[:, VELOCITY_CHANNELS].flatten(2).gather(2, pixel).transpose(1, 2) * 255).round()
+    seen = inside & (level[..., 0] > 0)
+    velocity = torch.where(seen[..., None], velocity_from_levels(level) / VELOCITY_UNIT, torch.zeros_like(level))
+    return torch.cat([velocity, seen[..., None].to(velocity.dtype)], -1)
 
 
 class MiniSparseDrive(PlanningModel):
@@ -251,8 +257,8 @@ class MiniSparseDrive(PlanningModel):
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
         # velocity = correction + trust * readout: (vx, vy) correction and a trust logit, which starts
-        # near 1 so the head begins from what the velocity sensor says where the window holds it
-        self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 2, d), nn.ReLU(), nn.Linear(d, 3))
+        # near 1 so the head begins from what the velocity sensor says where the centre finds a reading
+        self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 3, d), nn.ReLU(), nn.Linear(d, 3))
         nn.init.constant_(self.agent_velocity[-1].bias, 0.0)
         nn.init.constant_(self.agent_velocity[-1].bias[2:], 2.0)
         self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
@@ -272,10 +278,10 @@ class MiniSparseDrive(PlanningModel):
         yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
         box = torch.cat([xy, wl, yaw[..., None]], -1)
         motion = self.motion_patch.patches(raster, xy)
-        readout = velocity_readout(motion).unflatten(0, xy.shape[:2])
+        readout = velocity_readout(raster, xy)
         seen = self.motion_patch.cnn(motion).unflatten(0, xy.shape[:2])
         head = self.agent_velocity(torch.cat([seen, readout, agent_q], -1))
-        velocity = (head[..., :2] + torch.sigmoid(head[..., 2:]) * readout) * VELOCITY_UNIT
+        velocity = (head[..., :2] + torch.sigmoid(head[..., 2:]) * readout[..., :2]) * VELOCITY_UNIT
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
                 "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,

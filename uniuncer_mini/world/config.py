@@ -78,7 +78,7 @@ class WorldConfig:
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-DATASET_FORMAT = 4  # bump when the generator changes what a given config and seed produce
+DATASET_FORMAT = 5  # bump when the generator changes what a given config and seed produce
 
 
 def _is_number(v) -> bool:

@@ -10,7 +10,7 @@ from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import (CHANNELS, Raster, evidence_weight, noise_scale, occlusion, velocity_evidence, visible_sides,
+from .sensor import (CHANNELS, Raster, evidence_weight, noise_scale, occlusion, velocity_channels, visible_sides,
                      worn)
 
 N_POINTS = 20          # vertices per map element / lane centre line
@@ -212,7 +212,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     phantom_velocity = np.zeros((len(phantoms), 2))
     phantom_velocity[:len(duplicates)] = measured[duplicates]   # a duplicate moves as its agent; a phantom stands
     first = CHANNELS.index("velocity_x_t0")
-    sample["raster"][first:first + 2] = _render_velocity(cfg, np.concatenate([noisy[:, 4], phantoms[:, :2]]),
+    sample["raster"][first:first + 2] = velocity_channels(cfg, np.concatenate([noisy[:, 4], phantoms[:, :2]]),
                                                           np.concatenate([measured, phantom_velocity]))
     sample["layout"], sample["event"] = np.int8(raw.layout), np.int8(raw.event)
     return sample
@@ -222,16 +222,6 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
     out = np.full((size,) + np.shape(x)[1:], fill, dtype=dtype)
     out[:len(x)] = x[:size]
     return out
-
-
-def _render_velocity(cfg, centre, velocity) -> np.ndarray:
-    """The two velocity channels: at each rendered centre, sensor.velocity_evidence of each velocity
-    component (bilinear splatting keeps the amount, spread over 4 pixels)."""
-    r = Raster(cfg)
-    amount = velocity_evidence(velocity)
-    for axis in (0, 1):
-        r.points(axis, centre, amount[:, axis])
-    return r.render(2)
 
 
 def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, phantoms, stage2) -> np.ndarray:

@@ -8,10 +8,12 @@ ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.n
 Every vertex leaves evidence, and its intensity fades as its b grows (`evidence_weight`), so an
 ideal observer of the raster could read b back: a far corner or worn paint is faint, not absent.
 Every agent's velocity is measured too (a Doppler-like sensor, as a radar grid has: the true
-velocity plus Laplace noise of scale WorldConfig.velocity_noise times its centre's b) and splatted
-at its rendered centre into two velocity channels, vx and vy each as the amount of evidence
-1.5 (1 + v / VELOCITY_RANGE), so the sum over an agent's pixels reads its velocity linearly: what
-an agent is doing now, which no history of positions shows once it brakes or turns.
+velocity plus Laplace noise of scale WorldConfig.velocity_noise times its centre's b) and written
+into two velocity channels, vx and vy, over the pixels within VELOCITY_FOOTPRINT of its rendered
+centre (the nearest centre's where two footprints meet), as the level velocity_levels(v) in 1..255
+with 0 where nothing was measured: one pixel under a detection reads its velocity, as a radar
+return is associated with a camera detection by where it lies. It shows what an agent is doing
+now, which no history of positions shows once it brakes or turns.
 The rendered vertices are splatted into a BEV raster: rows along x, columns along y,
 raster[c, i, j] covers x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * res, + res).
 """
@@ -26,7 +28,8 @@ CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yell
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
             "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0",
             "velocity_x_t0", "velocity_y_t0")
-VELOCITY_RANGE = 16.0  # m/s: a velocity channel holds 1.5 (1 + v / this) of evidence at each rendered centre
+VELOCITY_RANGE = 16.0     # m/s: the velocity channels' levels 1..255 span -this..+this (0.126 m/s a level)
+VELOCITY_FOOTPRINT = 1.5  # metres: the pixels (by their centres) within this of a rendered centre hold its reading
 SATURATION = 3.0       # evidence that fills a raster pixel (uint8 255)
 SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
 FADE_SCALE = 0.2      # metres: evidence of a vertex with mean scale b has intensity min(1, FADE_SCALE / b)
@@ -93,14 +96,38 @@ def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
     return keep
 
 
-def velocity_evidence(velocity: np.ndarray) -> np.ndarray:
-    """The amount of evidence a velocity component v (m/s) leaves in its channel: 1.5 (1 + v / VELOCITY_RANGE)."""
-    return 1.5 * (1 + np.clip(velocity / VELOCITY_RANGE, -1, 1))
+def velocity_levels(velocity: np.ndarray) -> np.ndarray:
+    """uint8 level 1..255 of a velocity component v (m/s), rounded; level 0 means no reading."""
+    return (1 + np.rint((np.clip(velocity / VELOCITY_RANGE, -1, 1) + 1) * 127)).astype(np.uint8)
 
 
-def velocity_from_evidence(amount):
-    """The inverse of velocity_evidence (numpy or torch), for one reading's whole amount."""
-    return (amount / 1.5 - 1) * VELOCITY_RANGE
+def velocity_from_levels(level):
+    """The inverse of velocity_levels (numpy or torch), for levels >= 1."""
+    return ((level - 1) / 127 - 1) * VELOCITY_RANGE
+
+
+def velocity_channels(cfg: WorldConfig, centre: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(2, H, W) uint8: every pixel whose centre lies within VELOCITY_FOOTPRINT of a rendered centre
+    ((N, 2) m) holds velocity_levels of the reading ((N, 2) m/s) of the nearest one; 0 elsewhere."""
+    h, w = cfg.grid_shape
+    out = np.zeros((2, h * w), np.uint8)
+    if not len(centre):
+        return out.reshape(2, h, w)
+    reach = int(np.ceil(VELOCITY_FOOTPRINT / cfg.resolution))
+    steps = np.arange(-reach, reach + 1)
+    cell = np.floor((centre - (cfg.bev_x[0], cfg.bev_y[0])) / cfg.resolution).astype(int)   # pixel under each centre
+    i = cell[:, 0, None, None] + steps[:, None]                                            # (N, K, 1)
+    j = cell[:, 1, None, None] + steps[None, :]                                            # (N, 1, K)
+    dist2 = ((cfg.bev_x[0] + (i + 0.5) * cfg.resolution - centre[:, 0, None, None]) ** 2
+             + (cfg.bev_y[0] + (j + 0.5) * cfg.resolution - centre[:, 1, None, None]) ** 2)   # (N, K, K)
+    i, j = np.broadcast_to(i, dist2.shape), np.broadcast_to(j, dist2.shape)
+    owner = np.broadcast_to(np.arange(len(centre))[:, None, None], dist2.shape)
+    ok = (dist2 <= VELOCITY_FOOTPRINT ** 2) & (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    pixel, dist2, owner = (i * w + j)[ok], dist2[ok], owner[ok]
+    order = np.lexsort((dist2, pixel))                              # per pixel, the nearest centre first
+    pixel, first = np.unique(pixel[order], return_index=True)
+    out[:, pixel] = velocity_levels(velocity)[owner[order][first]].T
+    return out.reshape(2, h, w)
 
 
 def _per_item(weight, n: int) -> np.ndarray:
