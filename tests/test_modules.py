@@ -1,5 +1,6 @@
 """The gate, the fusion module, Hungarian matching and the model's geometry, against references."""
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -257,6 +258,36 @@ def test_velocity_readout_decodes_the_velocity_sensor():
                                rtol=0)
     far = velocity_readout(raster, torch.full_like(centre, 100.0))
     assert (far == 0).all()
+
+
+def test_velocity_readout_takes_the_nearest_reading_within_reach():
+    """Brute force over the pixels around centres scattered near the agents: the readout is the
+    reading of the held pixel whose centre is nearest, among the pixels at most `reach` rows and
+    columns from the one under the centre."""
+    cfg = WorldConfig()
+    data = generate(cfg, 6, seed=5, progress=False)
+    raster = torch.as_tensor(data["raster"]).float() / 255
+    gen = torch.Generator().manual_seed(0)
+    centre = torch.as_tensor(data["agent_noisy"][:, :, 4]) + 3 * torch.randn(6, data["agent_noisy"].shape[1], 2, generator=gen)
+    reach = 2
+    readout = velocity_readout(raster, centre, reach)
+    found = readout[..., 2][torch.as_tensor(data["agent_class"] >= 0)]
+    assert 0.2 < found.mean() < 0.9                        # near agents, centres that find a reading and some that do not
+    first = CHANNELS.index("velocity_x_t0")
+    held = data["raster"][:, first:first + 2]
+    h, w = cfg.grid_shape
+    for b, a in np.ndindex(*centre.shape[:2]):
+        x, y = centre[b, a].tolist()
+        i0, j0 = math.floor((x - cfg.bev_x[0]) / cfg.resolution), math.floor((y - cfg.bev_y[0]) / cfg.resolution)
+        best = None
+        for i in range(i0 - reach, i0 + reach + 1):
+            for j in range(j0 - reach, j0 + reach + 1):
+                if 0 <= i < h and 0 <= j < w and held[b, 0, i, j] > 0:
+                    d = (cfg.bev_x[0] + (i + 0.5) * cfg.resolution - x) ** 2 + (cfg.bev_y[0] + (j + 0.5) * cfg.resolution - y) ** 2
+                    if best is None or d < best[0]:
+                        best = (d, held[b, :, i, j].astype(float))
+        expected = [0.0, 0.0, 0.0] if best is None else [*((best[1] - 1) / 127 - 1) * VELOCITY_RANGE / VELOCITY_UNIT, 1.0]
+        torch.testing.assert_close(readout[b, a], torch.tensor(expected, dtype=readout.dtype), atol=1e-5, rtol=0)
 
 
 @pytest.mark.parametrize("flags", [{}, {"s_uncer": True, "d_uncer": True, "uncertainty_source": "oracle"},

@@ -45,6 +45,7 @@ DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerab
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
+READOUT_REACH = 2                                   # pixels: how far from a predicted centre the velocity readout looks
 PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
 
 
@@ -214,20 +215,29 @@ class AgentPatch(nn.Module):
         return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
 
 
-def velocity_readout(raster: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+def velocity_readout(raster: torch.Tensor, centre: torch.Tensor, reach: int = READOUT_REACH) -> torch.Tensor:
     """raster (B, C, H, W) in [0, 1], centre (B, A, 2) m -> (B, A, 3): the velocity sensor's reading
-    in the pixel under each centre (vx, vy in VELOCITY_UNIT, sensor.velocity_from_levels) and 1 where
-    there is one (else 0, 0, 0). Associating a radar return with a detection by where it lies, as
-    radar-camera fusion does (CenterFusion): the world writes each reading over the pixels near its
-    rendered centre, so a centre predicted within about a metre of it finds it."""
+    in the pixel nearest each centre that holds one, within `reach` pixels of the pixel under it
+    (vx, vy in VELOCITY_UNIT, sensor.velocity_from_levels), and 1 where there is one (else 0, 0, 0).
+    Associating a radar return with a detection by where it lies, as radar-camera fusion does
+    (CenterFusion): the world writes each reading over the pixels near its rendered centre."""
     B, _, H, W = raster.shape
     size = raster.new_tensor([H, W])
-    cell = ((centre.detach() - (BEV_CENTRE - BEV_HALF)) / (2 * BEV_HALF) * size).floor()
+    pixel_size = 2 * BEV_HALF / size
+    centre = centre.detach()
+    steps = torch.arange(-reach, reach + 1, device=raster.device)
+    offsets = torch.stack(torch.meshgrid(steps, steps, indexing="ij"), -1).flatten(0, 1)          # (K, 2)
+    cell = ((centre - (BEV_CENTRE - BEV_HALF)) / pixel_size).floor()[:, :, None] + offsets         # (B, A, K, 2)
     inside = ((cell >= 0) & (cell < size)).all(-1)
+    dist2 = ((BEV_CENTRE - BEV_HALF + (cell + 0.5) * pixel_size - centre[:, :, None]) ** 2).sum(-1)
     cell = torch.minimum(cell.clamp(min=0), size - 1).long()
-    pixel = (cell[..., 0] * W + cell[..., 1])[:, None].expand(-1, 2, -1)                  # (B, 2, A)
-    level = (raster[:, VELOCITY_CHANNELS].flatten(2).gather(2, pixel).transpose(1, 2) * 255).round()
-    seen = inside & (level[..., 0] > 0)
+    flat = (cell[..., 0] * W + cell[..., 1]).flatten(1)[:, None].expand(-1, 2, -1)                # (B, 2, A K)
+    level = (raster[:, VELOCITY_CHANNELS].flatten(2).gather(2, flat) * 255).round()
+    level = level.transpose(1, 2).unflatten(1, cell.shape[1:3])                                   # (B, A, K, 2)
+    held = inside & (level[..., 0] > 0)
+    nearest = torch.where(held, dist2, torch.inf).argmin(-1)[..., None, None].expand(-1, -1, 1, 2)
+    level = level.gather(2, nearest)[:, :, 0]
+    seen = held.any(-1)
     velocity = torch.where(seen[..., None], velocity_from_levels(level) / VELOCITY_UNIT, torch.zeros_like(level))
     return torch.cat([velocity, seen[..., None].to(velocity.dtype)], -1)
 
