@@ -73,10 +73,10 @@ axes[0].legend(fontsize=7, loc="lower left");
 # paint fainter still; a blob marks each centre. Stop lines appear in channel 3 while their light
 # is red or yellow. The last two channels are a velocity sensor (Doppler-like, as a radar grid
 # has): over the pixels within 1.5 m of each agent's rendered centre, its measured vx and vy as
-# a level 1..255 over -16..+16 m/s (128 for an agent standing; 0 where there is no reading), so one pixel under a
-# detection reads its velocity. Positions alone cannot
-# tell what an agent is doing now: the world's cars brake and turn between frames, so even their
-# true past centres miss the current velocity by 0.4-0.8 m/s.
+# a level 1..255 over -16..+16 m/s (128 for an agent standing; 0 where there is no reading), so
+# one pixel under a detection reads its velocity. Positions alone cannot tell what an agent is
+# doing now: the world's cars brake and turn between frames, so even their true past centres
+# miss the current velocity by 0.4-0.8 m/s.
 
 # %%
 fig, axes = plt.subplots(4, 4, figsize=(11, 11))
