@@ -19,7 +19,7 @@ from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, 
 from uniuncer_mini.models.planner import VELOCITY_UNIT, PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
-from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_RANGE
+from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_HALF_LEVELS, VELOCITY_RANGE
 
 
 @pytest.fixture(scope="module")
@@ -254,8 +254,8 @@ def test_velocity_readout_decodes_the_velocity_sensor():
     assert pick.sum() > 100
     assert (readout[..., 2][pick] == 1).all()
     measured = torch.as_tensor(data["agent_velocity_measured"])[pick].clamp(-VELOCITY_RANGE, VELOCITY_RANGE)
-    torch.testing.assert_close(readout[..., :2][pick] * VELOCITY_UNIT, measured, atol=VELOCITY_RANGE / 127 / 2 + 1e-4,
-                               rtol=0)
+    half_level = VELOCITY_RANGE / VELOCITY_HALF_LEVELS / 2
+    torch.testing.assert_close(readout[..., :2][pick] * VELOCITY_UNIT, measured, atol=half_level + 1e-4, rtol=0)
     far = velocity_readout(raster, torch.full_like(centre, 100.0))
     assert (far == 0).all()
 
@@ -286,7 +286,8 @@ def test_velocity_readout_takes_the_nearest_reading_within_reach():
                     d = (cfg.bev_x[0] + (i + 0.5) * cfg.resolution - x) ** 2 + (cfg.bev_y[0] + (j + 0.5) * cfg.resolution - y) ** 2
                     if best is None or d < best[0]:
                         best = (d, held[b, :, i, j].astype(float))
-        expected = [0.0, 0.0, 0.0] if best is None else [*((best[1] - 1) / 127 - 1) * VELOCITY_RANGE / VELOCITY_UNIT, 1.0]
+        decoded = ((best[1] - 1) / VELOCITY_HALF_LEVELS - 1) * VELOCITY_RANGE / VELOCITY_UNIT if best else None
+        expected = [0.0, 0.0, 0.0] if best is None else [*decoded, 1.0]
         torch.testing.assert_close(readout[b, a], torch.tensor(expected, dtype=readout.dtype), atol=1e-5, rtol=0)
 
 

@@ -10,7 +10,8 @@ from uniuncer_mini.geometry import box_to_vertices, ego_box_corners, points_in_a
 from uniuncer_mini.world.config import ConfigError, WorldConfig
 from uniuncer_mini.world import dataset as world
 from uniuncer_mini.world.observe import driving_command
-from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_RANGE, velocity_from_levels
+from uniuncer_mini.world.sensor import (CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_HALF_LEVELS, VELOCITY_RANGE,
+                                        velocity_from_levels)
 
 
 def test_same_seed_same_arrays_other_seed_other_scenes():
@@ -103,7 +104,7 @@ def test_velocity_channels_hold_each_measured_velocity():
     h, w = cfg.grid_shape
     i, j = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
     pixel_centre = np.stack([cfg.bev_x[0] + (i + 0.5) * cfg.resolution, cfg.bev_y[0] + (j + 0.5) * cfg.resolution], -1)
-    half_level = VELOCITY_RANGE / 127 / 2
+    half_level = VELOCITY_RANGE / VELOCITY_HALF_LEVELS / 2
     for s in range(len(valid)):
         assert (data["phantom_kind"][s] < 0).all()                # stage1: every reading is an agent's
         if not valid[s].any():

@@ -28,7 +28,8 @@ CHANNELS = ("lane_divider", "road_boundary", "ped_crossing", "stop_line_red_yell
             "vehicles_t-3", "vehicles_t-2", "vehicles_t-1", "vehicles_t0",
             "vulnerable_t-3", "vulnerable_t-2", "vulnerable_t-1", "vulnerable_t0",
             "velocity_x_t0", "velocity_y_t0")
-VELOCITY_RANGE = 16.0     # m/s: the velocity channels' levels 1..255 span -this..+this (0.126 m/s a level)
+VELOCITY_RANGE = 16.0     # m/s: the velocity channels' levels 1..255 span -this..+this
+VELOCITY_HALF_LEVELS = 127  # levels from -VELOCITY_RANGE to 0 (and 0 to +VELOCITY_RANGE): 0.126 m/s a level
 VELOCITY_FOOTPRINT = 1.5  # metres: the pixels (by their centres) within this of a rendered centre hold its reading
 SATURATION = 3.0       # evidence that fills a raster pixel (uint8 255)
 SAMPLE_SPACING = 0.25  # metres between splatted samples along a rendered segment
@@ -98,12 +99,12 @@ def worn(rng, n_elements: int, n_points: int, share: float) -> np.ndarray:
 
 def velocity_levels(velocity: np.ndarray) -> np.ndarray:
     """uint8 level 1..255 of a velocity component v (m/s), rounded; level 0 means no reading."""
-    return (1 + np.rint((np.clip(velocity / VELOCITY_RANGE, -1, 1) + 1) * 127)).astype(np.uint8)
+    return (1 + np.rint((np.clip(velocity / VELOCITY_RANGE, -1, 1) + 1) * VELOCITY_HALF_LEVELS)).astype(np.uint8)
 
 
 def velocity_from_levels(level):
     """The inverse of velocity_levels (numpy or torch), for levels >= 1."""
-    return ((level - 1) / 127 - 1) * VELOCITY_RANGE
+    return ((level - 1) / VELOCITY_HALF_LEVELS - 1) * VELOCITY_RANGE
 
 
 def velocity_channels(cfg: WorldConfig, centre: np.ndarray, velocity: np.ndarray) -> np.ndarray:
