@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
@@ -93,6 +94,25 @@ def test_fusion_shapes_and_attention(fusion_input):
     assert out_agent.shape == (2, 3, 16)
     # the fused queries depend on the scales
     assert not torch.allclose(out, fusion("map", q, mu, b * 3))
+
+
+def test_concat_fusion_is_each_query_with_its_own_element_by_hand():
+    """The official code's fusion: LayerNorm(q + MLP([q, E^u])), E^u the element's own feature;
+    another element's b leaves a query untouched, where attention mixes the whole branch."""
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("map",), heads=4, mode="concat")
+    q, mu, b = torch.randn(2, 7, 16), torch.randn(2, 7, 20, 2) * 10, torch.rand(2, 7, 20, 2) + 0.1
+    enc = fusion.element_layer(torch.relu(fusion.vertex_layer(torch.cat([mu / 10, b.log()], -1))).amax(-2))
+    first, _, second = fusion.combine["map"]
+    by_hand = F.layer_norm(q + second(torch.relu(first(torch.cat([q, enc], -1)))), (16,),
+                           fusion.norm["map"].weight, fusion.norm["map"].bias)
+    torch.testing.assert_close(fusion("map", q, mu, b), by_hand)
+    other = b.clone()
+    other[:, 3] *= 5
+    changed = (fusion("map", q, mu, other) - fusion("map", q, mu, b)).abs().amax(-1) > 1e-6
+    assert changed[:, 3].all() and not changed[:, [0, 1, 2, 4, 5, 6]].any()
+    attention = UncertaintyFusion(16, ("map",), heads=4)
+    assert ((attention("map", q, mu, other) - attention("map", q, mu, b)).abs().amax(-1) > 1e-6).all()
 
 
 @pytest.mark.parametrize("record_weights", [False, True])

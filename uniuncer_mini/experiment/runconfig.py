@@ -12,7 +12,7 @@ import typing
 from dataclasses import dataclass, field
 
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
-from ..models.fusion import FUSION_INPUTS
+from ..models.fusion import FUSION_INPUTS, FUSION_MODES
 from ..models.gate import GATE_TARGETS
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.model import PLANNER_READS, ModelConfig
@@ -48,7 +48,7 @@ NAVHARD_PRESETS = {
                   batch_size=32, lr=2e-3),
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
-           "fusion_input": FUSION_INPUTS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
+           "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
            "benchmark": BENCHMARKS}
 
@@ -64,6 +64,8 @@ class RunConfig:
     scale_activation: str = "softplus"        # "softplus" + 1e-6 (paper) or "clamp" (code: clamp(softplus, 1e-3, 5 / 10))
     dynamic_vertices: str = "corners_centre"  # "corners_centre": 4 corners + centre (paper); "centre" only (code)
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
+    fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
+                                              # "concat": each query + its own element's feature -> MLP (code)
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive

@@ -9,6 +9,10 @@ Q^uncer = Attention(Q, E^u, E^u), and Q^uncer replaces Q downstream. As in the m
 blocks SparseDrive uses, the attention output is added to its input (residual) and normalised.
 Elements outside the keep mask (padding, "no object") are no keys; a zero "null" key is always
 there, so a scene with nothing in a branch attends to nothing.
+
+mode="concat" is the official code's variant: each query is concatenated with its own element's
+uncertainty feature and passed through an MLP (residual and normalised as above), so an element's
+b reaches its own token directly instead of through attention over the whole branch.
 """
 from __future__ import annotations
 
@@ -17,21 +21,28 @@ import torch.nn.functional as F
 from torch import nn
 
 FUSION_INPUTS = ("vertices", "scale")
+FUSION_MODES = ("attention", "concat")
 POSITION_UNIT = 10.0  # metres; positions enter the encoder as mu / 10, scales as log b
 
 
 class UncertaintyFusion(nn.Module):
-    def __init__(self, d: int, branches: tuple[str, ...], heads: int = 4, fusion_input: str = "vertices"):
+    def __init__(self, d: int, branches: tuple[str, ...], heads: int = 4, fusion_input: str = "vertices",
+                 mode: str = "attention"):
         super().__init__()
         if fusion_input not in FUSION_INPUTS:
             raise ValueError(f"fusion_input must be one of {FUSION_INPUTS}, got {fusion_input!r}")
-        self.fusion_input = fusion_input
+        if mode not in FUSION_MODES:
+            raise ValueError(f"mode must be one of {FUSION_MODES}, got {mode!r}")
+        self.fusion_input, self.mode = fusion_input, mode
         per_vertex = 4 if fusion_input == "vertices" else 2
         # Uncer_enc: per-vertex layer, max over the element's vertices, then a layer per element
         # (pooling in the middle keeps the second layer's cost per element, not per vertex)
         self.vertex_layer = nn.Linear(per_vertex, d)
         self.element_layer = nn.Linear(d, d)
-        self.attention = nn.ModuleDict({name: CrossAttention(d, heads) for name in branches})
+        self.branches = branches
+        # per branch: cross-attention over the branch's features (paper) or an MLP of [query, own feature] (code)
+        self.combine = nn.ModuleDict({name: CrossAttention(d, heads) if mode == "attention" else
+                                      nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, d)) for name in branches})
         self.norm = nn.ModuleDict({name: nn.LayerNorm(d) for name in branches})
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
         self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N), head-averaged
@@ -47,9 +58,11 @@ class UncertaintyFusion(nn.Module):
         """queries (B, N, d) of one branch ("map" or "agent"), keep (B, N) the elements that are
         keys (default all) -> uncertainty-aware queries (B, N, d)."""
         features = self.encode(mu, b)
+        if self.mode == "concat":  # padded elements get a feature too; the planner masks them anyway
+            return self.norm[branch](queries + self.combine[branch](torch.cat([queries, features], -1)))
         features = torch.cat([features.new_zeros(len(features), 1, features.shape[-1]), features], 1)
         keep = torch.ones(features.shape[:2], dtype=torch.bool, device=features.device) if keep is None else F.pad(keep, (1, 0), value=True)
-        fused, weights = self.attention[branch](queries, features, keep, self.record_weights)
+        fused, weights = self.combine[branch](queries, features, keep, self.record_weights)
         if weights is not None:
             self.last_weights[branch] = weights
         return self.norm[branch](queries + fused)
