@@ -20,6 +20,7 @@ from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, 
 from uniuncer_mini.models.planner import VELOCITY_UNIT, PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
+from uniuncer_mini.world.observe import N_HIST
 from uniuncer_mini.world.sensor import CHANNELS, VELOCITY_FOOTPRINT, VELOCITY_HALF_LEVELS, VELOCITY_RANGE
 
 
@@ -194,9 +195,10 @@ def test_fusion_ignores_elements_outside_the_keep_mask_and_survives_an_empty_bra
     assert torch.isfinite(out).all()                       # the second scene has no key but the null one
 
 
-@pytest.mark.parametrize("reads", ["all", "decoded"])
+@pytest.mark.parametrize("reads", ["all", "decoded", "decoded_temporal"])
 def test_a_planner_reading_the_decoded_elements_ignores_queries_and_history(scenes, reads):
-    model = _model(scenes, planner_reads=reads, d_uncer=True, uncer_gate=True, gate_target="ego")
+    model = _model(scenes, planner_reads=reads, d_uncer=True, uncer_gate=True,
+                   gate_target="temporal" if reads == "decoded_temporal" else "ego")
     batch = to_batch(scenes, slice(0, 3))
     with torch.no_grad():
         out = model._perceive(batch["raster"])
@@ -207,6 +209,10 @@ def test_a_planner_reading_the_decoded_elements_ignores_queries_and_history(scen
     if reads == "decoded":
         assert inputs["temporal"] is None and "map_query" not in inputs["perception"] and model.temporal_encoder is None
         torch.testing.assert_close(a, b)                # the decoder features do not reach the planner
+    elif reads == "decoded_temporal":                   # the temporal features do, the decoder features do not
+        assert inputs["temporal"] is not None and "map_query" not in inputs["perception"]
+        torch.testing.assert_close(a, b)
+        assert model.planner(**inputs)["gate"].shape == (3, N_HIST)
     else:
         assert inputs["temporal"] is not None and not torch.allclose(a, b)
 

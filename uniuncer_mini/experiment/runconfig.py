@@ -75,7 +75,8 @@ class RunConfig:
     perception: str = "learned"      # what the planner reads: "learned" (BEV decoders), or an instrument row's
                                      # "ground_truth" / "sensor" (rendered vertices; s_uncer, d_uncer: + true b)
     planner_reads: str = "all"       # learned perception: "all" (decoded elements, decoder queries, temporal features)
-                                     # or "decoded" (the decoded elements only: what an instrument row reads)
+                                     # "decoded" (the decoded elements only: what an instrument row reads), or
+                                     # "decoded_temporal" (those and the temporal features, no decoder queries)
     modes: int = 6                   # planning modes per command (SparseDrive: 6; 1 is a plain regression)
     planner_ensemble: int = 1        # planners from their own initialisations, trained together; >1: the plan
                                      # is the mean of theirs (less spread between seeds, K times the planner's cost)
@@ -209,9 +210,9 @@ def validate(cfg: RunConfig) -> None:
         if cfg.planner != "sparsedrive" or cfg.perception != "learned":
             _fail("planner_reads", "chooses what the learned model's planner reads; it needs planner 'sparsedrive' "
                                    "and perception 'learned'")
-        if cfg.uncer_gate and cfg.gate_target == "temporal":
+        if cfg.planner_reads == "decoded" and cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "a planner that reads the decoded elements only has no temporal features; "
-                                 "use gate_target='ego'")
+                                 "use gate_target='ego' or planner_reads='decoded_temporal'")
     if cfg.device == "cuda":
         import torch
         if not torch.cuda.is_available():

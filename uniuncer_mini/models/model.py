@@ -13,7 +13,9 @@ planner that reads its perception straight from the dataset.
         tokens -> fusion [s_uncer, d_uncer] -> gate [uncer_gate] -> ego query -> 3 commands x K modes
 
 With planner_reads="decoded" the planner reads the decoded elements only (no decoder queries, no
-temporal features): what an instrument row reads, from the model's own perception.
+temporal features): what an instrument row reads, from the model's own perception;
+"decoded_temporal" adds the temporal features (what the paper's temporal gate weighs), still
+without the decoder queries.
 
 The Laplace head is `laplace.LaplaceHead`, the fusion `fusion.UncertaintyFusion`, the gate
 `gate.UncertaintyGate`, the planner `planner.Planner`; with all three flags off this is the
@@ -46,7 +48,7 @@ BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in
 BEV_HALF = torch.tensor([24.0, 24.0])
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
 READOUT_REACH = 2                                   # pixels: how far from a predicted centre the velocity readout looks
-PLANNER_READS = ("all", "decoded")                  # what the planner of the learned model reads (ModelConfig)
+PLANNER_READS = ("all", "decoded", "decoded_temporal")  # what the planner of the learned model reads (ModelConfig)
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,8 @@ class ModelConfig:
     planner_layers: int = 3            # layers of the planner's ego-query decoder
     perception: str = "learned"        # "learned" (BEV decoders), or instruments: "ground_truth", "sensor" (dataset)
     planner_reads: str = "all"         # learned perception: "all" (decoded elements + decoder queries + temporal
-                                       # features) or "decoded" (the decoded elements only, as an instrument row reads)
+                                       # features), "decoded" (the decoded elements only, as an instrument row
+                                       # reads) or "decoded_temporal" (those + the temporal features)
     map_queries: int = 24              # map element queries
     agent_queries: int = 20            # agent queries
     modes: int = 6                     # planning modes K per command
@@ -252,9 +255,9 @@ class MiniSparseDrive(PlanningModel):
         self.cfg = cfg
         d = cfg.d_model
         self.encoder = BEVEncoder(len(CURRENT_CHANNELS), d, (48, 96), grid=8, refine=1)
-        reads_all = cfg.planner_reads == "all"
+        reads_temporal = cfg.planner_reads in ("all", "decoded_temporal")
         self.reads_bev = cfg.planner == "diffusiondrive"   # DiffusionDrive samples the BEV, it has no temporal features
-        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_all and not self.reads_bev else None
+        self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_temporal and not self.reads_bev else None
         # perception: queries -> decoders -> class and Laplace heads
         self.map_query = nn.Parameter(torch.randn(cfg.map_queries, d) * 0.02)
         self.agent_proposals = AgentProposals(96, d, 16, cfg.agent_queries)
