@@ -15,7 +15,7 @@ from uniuncer_mini.models.interface import select_plan, to_batch
 from uniuncer_mini.models.losses import planning_terms
 from uniuncer_mini.models.matching import match, vertex_cost
 from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS,
-                                        AgentPatch, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
+                                        CONTROL_SCALE, AgentPatch, InstrumentPlanner, MiniSparseDrive, ModelConfig, box_vertices,
                                         make_planner, velocity_readout)
 from uniuncer_mini.models.planner import VELOCITY_UNIT, PlannerEnsemble, dataset_perception
 from uniuncer_mini.world.config import WorldConfig
@@ -233,6 +233,20 @@ def test_instrument_perception_without_noise_is_the_ground_truth():
     with torch.no_grad():
         torch.testing.assert_close(model(batch)["trajectories"], twin(batch)["trajectories"])
     assert not torch.equal(batch["raster"], torch.zeros_like(batch["raster"]))  # (the raster is there, unread)
+
+
+def test_the_constant_control_fuses_the_same_b_everywhere_and_ignores_the_true_one(scenes):
+    torch.manual_seed(0)
+    cfg = ModelConfig(perception="sensor", s_uncer=True, d_uncer=True, uncertainty_source="constant")
+    model = InstrumentPlanner(cfg, planning_anchors(scenes, 6, 0)).eval()
+    batch = to_batch(scenes, slice(0, 3))
+    inputs = model.planner_inputs(batch)
+    for key in ("map_b", "agent_b"):
+        assert inputs["perception"][key].shape == batch[key.replace("_b", "_scale")].shape
+        assert (inputs["perception"][key] == CONTROL_SCALE).all()
+    rescaled = dict(batch, map_scale=batch["map_scale"] * 4, agent_scale=batch["agent_scale"] * 4)
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch)["trajectories"], model(rescaled)["trajectories"])
 
 
 def test_the_planner_ignores_padding_slots(scenes):

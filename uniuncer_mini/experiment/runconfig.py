@@ -24,7 +24,7 @@ PLANNERS = ("sparsedrive", "diffusiondrive", "constant_velocity", "ego_mlp")
 LEARNED_PLANNERS = PLANNERS[:2]  # planners that read perception (the model's, or an instrument row's)
 DIFFUSION_STATUS = ("current", "history")
 DYNAMIC_VERTICES = ("corners_centre", "centre")
-UNCERTAINTY_SOURCES = ("predicted", "oracle")
+UNCERTAINTY_SOURCES = ("predicted", "oracle", "constant")
 DEVICES = ("cpu", "cuda")
 BENCHMARKS = ("open_loop", "navhard")
 
@@ -67,7 +67,8 @@ class RunConfig:
     fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
                                               # "concat": each query + its own element's feature -> MLP (code)
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
-    uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements
+    uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
+                                              # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
                                      # planner), or the reference planners "constant_velocity", "ego_mlp"
     diffusion_status: str = "current"  # diffusiondrive: the ego status it reads, the "current" frame (DiffusionDrive)
@@ -182,8 +183,10 @@ def validate(cfg: RunConfig) -> None:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:
         _fail("gate_bias", f"must be in [-10, 10] (a sigmoid bias), got {cfg.gate_bias}")
-    if cfg.uncertainty_source == "oracle" and not (cfg.s_uncer or cfg.d_uncer):
-        _fail("uncertainty_source", "'oracle' feeds the fusion module, which needs s_uncer or d_uncer")
+    if cfg.uncertainty_source != "predicted" and not (cfg.s_uncer or cfg.d_uncer):
+        _fail("uncertainty_source", f"{cfg.uncertainty_source!r} feeds the fusion module, which needs s_uncer or d_uncer")
+    if cfg.uncertainty_source == "constant" and cfg.perception == "learned":
+        _fail("uncertainty_source", "'constant' is a control of the instrument rows; it needs perception 'sensor'")
     if cfg.planner != "sparsedrive" and cfg.planner_ensemble != 1:
         _fail("planner_ensemble", f"planner {cfg.planner!r} is a single planner; leave it at 1")
     if cfg.planner not in LEARNED_PLANNERS and (cfg.s_uncer or cfg.d_uncer or cfg.uncer_gate):
@@ -202,8 +205,8 @@ def validate(cfg: RunConfig) -> None:
                                 f"{LEARNED_PLANNERS}")
         if cfg.perception == "ground_truth" and (cfg.s_uncer or cfg.d_uncer):
             _fail("perception", "'ground_truth' has no noise to fuse; s_uncer and d_uncer need 'sensor' (true b)")
-        if cfg.uncertainty_source != "predicted":
-            _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) always fuses the world's true b")
+        if cfg.uncertainty_source == "oracle":
+            _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) fuses the world's true b already")
         if cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
     if cfg.planner_reads != "all":

@@ -62,7 +62,8 @@ class ModelConfig:
     fusion_input: str = "vertices"     # "vertices": mu and b (paper); "scale": b only (official code)
     fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code)
     gate_bias: float = 0.0             # initial bias of the gate projection (official code: 1.0)
-    uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element
+    uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element;
+                                           # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
@@ -366,10 +367,15 @@ class MiniSparseDrive(PlanningModel):
         return losses(self, out, batch)
 
 
+CONTROL_SCALE = 0.3  # metres: about the median true b of map and agent vertices in stage1 (0.29 and 0.30)
+
+
 class InstrumentPlanner(PlanningModel):
     """The model's own planner fed perception made straight from the dataset (an instrument row):
     cfg.perception "ground_truth" or "sensor"; with s_uncer / d_uncer the fusion gets the world's
-    true b of every vertex. No raster, no perception training."""
+    true b of every vertex (with uncertainty_source="constant" the same CONTROL_SCALE for every
+    vertex instead: what the fusion module does with no information in b). No raster, no
+    perception training."""
 
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
         super().__init__()
@@ -377,5 +383,7 @@ class InstrumentPlanner(PlanningModel):
         self.planner = make_planner(cfg, anchors, temporal=False)
 
     def planner_inputs(self, batch: dict) -> dict:
-        return {"perception": dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer),
-                "ego_status": batch["ego_status"]}
+        perception = dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer)
+        if self.cfg.uncertainty_source == "constant":  # the fusion module as it is, with nothing to learn from b
+            perception.update({k: torch.full_like(perception[k], CONTROL_SCALE) for k in ("map_b", "agent_b")})
+        return {"perception": perception, "ego_status": batch["ego_status"]}
