@@ -116,6 +116,19 @@ def test_concat_fusion_is_each_query_with_its_own_element_by_hand():
     assert ((attention("map", q, mu, other) - attention("map", q, mu, b)).abs().amax(-1) > 1e-6).all()
 
 
+@pytest.mark.parametrize("mode", ["attention", "concat"])
+def test_a_zero_initialised_fusion_starts_as_the_identity_and_learns(mode):
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("agent",), heads=4, mode=mode, residual="zero_init")
+    q, mu, b = torch.randn(2, 4, 16), torch.randn(2, 4, 5, 2), torch.rand(2, 4, 5, 2) + 0.1
+    q.requires_grad_(True)
+    out = fusion("agent", q, mu, b)
+    torch.testing.assert_close(out, q)
+    out.square().sum().backward()                        # the zeroed last layer still gets a gradient
+    last = fusion.combine["agent"].out if mode == "attention" else fusion.combine["agent"][-1]
+    assert last.weight.grad.abs().sum() > 0
+
+
 @pytest.mark.parametrize("record_weights", [False, True])
 def test_cross_attention_matches_torch_multihead_attention(record_weights):
     torch.manual_seed(0)

@@ -133,6 +133,7 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"planner_reads": "decoded", "uncer_gate": True}, "gate_target"),
     ({"planner_reads": "decoded_temporal", "perception": "ground_truth"}, "planner_reads"),
     ({"fusion_mode": "sum"}, "fusion_mode"),
+    ({"fusion_residual": "skip"}, "fusion_residual"),
     ({"uncertainty_source": "constant", "s_uncer": True}, "uncertainty_source"),
     ({"uncertainty_source": "constant", "perception": "sensor"}, "uncertainty_source"),
     ({"planner_ensemble": 0}, "planner_ensemble"),

@@ -189,7 +189,7 @@ def _parser() -> argparse.ArgumentParser:
     for flag, help_ in (("--s-uncer", "static Laplace head + fusion"), ("--d-uncer", "dynamic Laplace head + fusion"),
                         ("--uncer-gate", "uncertainty-aware gate")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
-    for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "fusion_mode", "uncertainty_source",
+    for name in ("gate_target", "scale_activation", "dynamic_vertices", "fusion_input", "fusion_mode", "fusion_residual", "uncertainty_source",
                  "planner", "perception", "planner_reads", "diffusion_status", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)

@@ -12,7 +12,7 @@ import typing
 from dataclasses import dataclass, field
 
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
-from ..models.fusion import FUSION_INPUTS, FUSION_MODES
+from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
 from ..models.gate import GATE_TARGETS
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.model import PLANNER_READS, ModelConfig
@@ -48,7 +48,7 @@ NAVHARD_PRESETS = {
                   batch_size=32, lr=2e-3),
 }
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
-           "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
+           "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "fusion_residual": FUSION_RESIDUALS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
            "benchmark": BENCHMARKS}
 
@@ -66,6 +66,8 @@ class RunConfig:
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
     fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
                                               # "concat": each query + its own element's feature -> MLP (code)
+    fusion_residual: str = "norm"             # "norm": LayerNorm(Q + fused), as mmcv's blocks; "zero_init": Q + fused,
+                                              # the fused part zero-initialised, so the module starts as the identity
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control

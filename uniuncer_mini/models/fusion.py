@@ -13,6 +13,10 @@ there, so a scene with nothing in a branch attends to nothing.
 mode="concat" is the official code's variant: each query is concatenated with its own element's
 uncertainty feature and passed through an MLP (residual and normalised as above), so an element's
 b reaches its own token directly instead of through attention over the whole branch.
+
+residual="zero_init" (ours) returns Q + fused with no normalisation, the fused part's last layer
+initialised to zero: the module starts as the identity, so a planner with it starts where the
+planner without it does, and b can only add what training finds in it.
 """
 from __future__ import annotations
 
@@ -22,18 +26,21 @@ from torch import nn
 
 FUSION_INPUTS = ("vertices", "scale")
 FUSION_MODES = ("attention", "concat")
+FUSION_RESIDUALS = ("norm", "zero_init")
 POSITION_UNIT = 10.0  # metres; positions enter the encoder as mu / 10, scales as log b
 
 
 class UncertaintyFusion(nn.Module):
     def __init__(self, d: int, branches: tuple[str, ...], heads: int = 4, fusion_input: str = "vertices",
-                 mode: str = "attention"):
+                 mode: str = "attention", residual: str = "norm"):
         super().__init__()
         if fusion_input not in FUSION_INPUTS:
             raise ValueError(f"fusion_input must be one of {FUSION_INPUTS}, got {fusion_input!r}")
         if mode not in FUSION_MODES:
             raise ValueError(f"mode must be one of {FUSION_MODES}, got {mode!r}")
-        self.fusion_input, self.mode = fusion_input, mode
+        if residual not in FUSION_RESIDUALS:
+            raise ValueError(f"residual must be one of {FUSION_RESIDUALS}, got {residual!r}")
+        self.fusion_input, self.mode, self.residual = fusion_input, mode, residual
         per_vertex = 4 if fusion_input == "vertices" else 2
         # Uncer_enc: per-vertex layer, max over the element's vertices, then a layer per element
         # (pooling in the middle keeps the second layer's cost per element, not per vertex)
@@ -43,7 +50,12 @@ class UncertaintyFusion(nn.Module):
         # per branch: cross-attention over the branch's features (paper) or an MLP of [query, own feature] (code)
         self.combine = nn.ModuleDict({name: CrossAttention(d, heads) if mode == "attention" else
                                       nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, d)) for name in branches})
-        self.norm = nn.ModuleDict({name: nn.LayerNorm(d) for name in branches})
+        self.norm = nn.ModuleDict({name: nn.LayerNorm(d) if residual == "norm" else nn.Identity() for name in branches})
+        if residual == "zero_init":
+            for combine in self.combine.values():
+                last = combine.out if mode == "attention" else combine[-1]
+                nn.init.zeros_(last.weight)
+                nn.init.zeros_(last.bias)
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
         self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N), head-averaged
 

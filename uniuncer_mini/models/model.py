@@ -61,6 +61,7 @@ class ModelConfig:
     dynamic_vertices: str = "corners_centre"  # "corners_centre" (paper) or "centre" (official code)
     fusion_input: str = "vertices"     # "vertices": mu and b (paper); "scale": b only (official code)
     fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code)
+    fusion_residual: str = "norm"      # "norm": LayerNorm(Q + fused) (mmcv); "zero_init": Q + fused, starting at Q (ours)
     gate_bias: float = 0.0             # initial bias of the gate projection (official code: 1.0)
     uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element;
                                            # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
@@ -99,11 +100,12 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
     branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
     if cfg.planner == "diffusiondrive":
         return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, fusion_branches=branches, fusion_input=cfg.fusion_input,
-                                fusion_mode=cfg.fusion_mode, gate=cfg.uncer_gate, gate_bias=cfg.gate_bias,
+                                fusion_mode=cfg.fusion_mode, fusion_residual=cfg.fusion_residual, gate=cfg.uncer_gate, gate_bias=cfg.gate_bias,
                                 status_history=cfg.diffusion_status == "history",
                                 bev_geometry=(BEV_CENTRE, BEV_HALF) if bev else None)
     members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
-                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal, cfg.fusion_mode)
+                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal, cfg.fusion_mode,
+                       cfg.fusion_residual)
                for _ in range(cfg.planner_ensemble)]
     return members[0] if len(members) == 1 else PlannerEnsemble(members)
 
