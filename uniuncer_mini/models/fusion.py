@@ -40,7 +40,7 @@ class UncertaintyFusion(nn.Module):
             raise ValueError(f"mode must be one of {FUSION_MODES}, got {mode!r}")
         if residual not in FUSION_RESIDUALS:
             raise ValueError(f"residual must be one of {FUSION_RESIDUALS}, got {residual!r}")
-        self.fusion_input, self.mode, self.residual = fusion_input, mode, residual
+        self.fusion_input, self.mode = fusion_input, mode
         per_vertex = 4 if fusion_input == "vertices" else 2
         # Uncer_enc: per-vertex layer, max over the element's vertices, then a layer per element
         # (pooling in the middle keeps the second layer's cost per element, not per vertex)
