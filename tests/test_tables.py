@@ -43,6 +43,15 @@ def test_the_hard_split_gets_its_own_block_where_every_run_was_scored_on_it(tmp_
     assert "Hard block: 50 held-out stage2 scenes" in (tmp_path / "both" / "tables" / "tab4_hard.md").read_text()
 
 
+def test_the_changes_pair_finished_runs_only(tmp_path):
+    """A failed run keeps its per_scene.npz but no metrics.json: it is in neither the means nor the Δ."""
+    make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
+    (tmp_path / "runs" / "d_uncer__seed1" / "metrics.json").unlink()
+    numeric = tables.compile_tables(tmp_path)["tab4"]["numeric"]
+    assert numeric.loc["+D-Uncer", "l2_avg"] == pytest.approx(0.8)
+    assert numeric.loc["+D-Uncer", "d_l2_avg"] == pytest.approx(100 * (0.8 - 1.0) / 1.0)
+
+
 def test_paired_bootstrap_known_difference():
     rng = np.random.default_rng(0)
     b = rng.gamma(2.0, 0.5, (3, 400))

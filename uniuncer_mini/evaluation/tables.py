@@ -101,8 +101,9 @@ def paired_changes(sweep: Path, info: dict, per_unit, baseline: str | None = Non
     baseline = baseline or next(r["name"] for r in rows if not r.get("context"))
     out = {}
     for row in rows:
-        seeds = [s for s in info["seeds"] if all((sweep / "runs" / f"{n}__seed{s}" / "per_scene.npz").exists()
-                                                 for n in (row["name"], baseline))]
+        # finished runs only (metrics.json, written last), as the means: a failed run keeps its per_scene.npz
+        seeds = [s for s in info["seeds"] if all((sweep / "runs" / f"{n}__seed{s}" / f).exists()
+                                                 for n in (row["name"], baseline) for f in ("metrics.json", "per_scene.npz"))]
         if not seeds:
             continue
         ours = [per_unit(sweep / "runs" / f"{row['name']}__seed{s}") for s in seeds]
