@@ -87,7 +87,9 @@ def is_complete(run: Run) -> bool:
     except (OSError, ValueError):
         return False
     expected = run.config.to_dict()
-    config = {**RunConfig().to_dict(), **config, "out": expected["out"]}
+    # fields this runner's RunConfig lacks were written by newer code (the checkout changed while a
+    # sweep ran): the runner asked for nothing there, so they cannot make a finished run stale
+    config = {k: v for k, v in {**RunConfig().to_dict(), **config, "out": expected["out"]}.items() if k in expected}
     # the schedule and the world's format too: a preset or a generator changed since makes the run stale
     return (config == expected and metrics.get("schedule") == run.config.schedule
             and metrics.get("dataset_format") == DATASET_FORMAT

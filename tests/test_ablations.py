@@ -211,7 +211,7 @@ def test_a_run_made_under_an_older_preset_or_world_is_not_complete(tmp_path, two
     assert not is_complete(run)
 
 
-def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(tmp_path, two_rows):
+def test_a_run_copied_from_another_sweep_or_made_by_older_or_newer_code_is_complete(tmp_path, two_rows):
     from ablations import runner
     from uniuncer_mini.files import write_json
     run = plan_runs(load_grid(str(two_rows)), "smoke", [0], tmp_path / "sweep")[0]
@@ -223,6 +223,9 @@ def test_a_run_copied_from_another_sweep_or_older_than_a_new_field_is_complete(t
     assert is_complete(run)
     write_json(run.folder / "config.json", {**older, "planner_ensemble": 3})  # a field set otherwise
     assert not is_complete(run)
+    # newer code wrote a field this runner does not know (the checkout changed during a sweep)
+    write_json(run.folder / "config.json", {**run.config.to_dict(), "fusion_of_the_future": "on"})
+    assert is_complete(run)
 
 
 def test_a_kernel_that_dies_while_starting_is_started_again(tmp_path, two_rows, monkeypatch):
