@@ -122,14 +122,13 @@ class CascadeLayer(nn.Module):
 
 class DiffusionPlanner(TokenPlanner):
     def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 2,
-                 fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate: bool = False,
-                 gate_bias: float = 0.0, status_history: bool = False, bev_geometry: tuple | None = None,
-                 fusion_mode: str = "attention", fusion_residual: str = "norm"):
+                 fusion_branches: tuple[str, ...] = (), fusion_options: dict | None = None, gate: bool = False,
+                 gate_bias: float = 0.0, status_history: bool = False, bev_geometry: tuple | None = None):
         """anchors (3, K, T, 2), the same K for every command (train.trajectory_anchors); gate: the
         ego-status gate (needs status_history); status_history: the ego query reads the 4-frame
         status (else the current frame only, as DiffusionDrive); bev_geometry: (centre, half
         extent) in metres of the BEV features the planner samples (None: no BEV, instrument rows)."""
-        super().__init__(d, heads, fusion_branches, fusion_input, fusion_mode, fusion_residual)
+        super().__init__(d, heads, fusion_branches, fusion_options)
         if gate and not status_history:
             raise ValueError("the ego-status gate weighs the 4-frame history: it needs status_history")
         self.register_buffer("anchors", anchors.float().clone())

@@ -98,14 +98,14 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
     """The planner cfg names; temporal: it reads temporal features (Planner); bev: it samples the
     BEV features (DiffusionPlanner)."""
     branches = tuple(name for name, on in (("map", cfg.s_uncer), ("agent", cfg.d_uncer)) if on)
+    fusion = dict(fusion_input=cfg.fusion_input, mode=cfg.fusion_mode, residual=cfg.fusion_residual)
     if cfg.planner == "diffusiondrive":
-        return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, fusion_branches=branches, fusion_input=cfg.fusion_input,
-                                fusion_mode=cfg.fusion_mode, fusion_residual=cfg.fusion_residual, gate=cfg.uncer_gate, gate_bias=cfg.gate_bias,
+        return DiffusionPlanner(anchors, cfg.d_model, cfg.heads, fusion_branches=branches, fusion_options=fusion,
+                                gate=cfg.uncer_gate, gate_bias=cfg.gate_bias,
                                 status_history=cfg.diffusion_status == "history",
                                 bev_geometry=(BEV_CENTRE, BEV_HALF) if bev else None)
-    members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, cfg.fusion_input,
-                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal, cfg.fusion_mode,
-                       cfg.fusion_residual)
+    members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, fusion,
+                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
                for _ in range(cfg.planner_ensemble)]
     return members[0] if len(members) == 1 else PlannerEnsemble(members)
 

@@ -71,14 +71,13 @@ class TokenPlanner(nn.Module):
     """What every perception-based planner shares: one token per map and agent element, fused
     with its b where the planner has the fusion module, and an always-attendable empty token."""
 
-    def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_input: str, fusion_mode: str,
-                 fusion_residual: str):
+    def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_options: dict | None):
+        """fusion_options: UncertaintyFusion's fusion_input, mode and residual (its defaults where absent)."""
         super().__init__()
         self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
         self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
         self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
-        self.fusion = UncertaintyFusion(d, fusion_branches, heads, fusion_input, fusion_mode,
-                                        fusion_residual) if fusion_branches else None
+        self.fusion = UncertaintyFusion(d, fusion_branches, heads, **(fusion_options or {})) if fusion_branches else None
 
     def tokens(self, p: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(map tokens, map keep mask, agent tokens, agent keep mask), fused where the planner has fusion."""
@@ -100,14 +99,13 @@ class TokenPlanner(nn.Module):
 
 class Planner(TokenPlanner):
     def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
-                 fusion_branches: tuple[str, ...] = (), fusion_input: str = "vertices", gate_target: str | None = None,
-                 gate_bias: float = 0.0, temporal: bool = True, fusion_mode: str = "attention",
-                 fusion_residual: str = "norm"):
+                 fusion_branches: tuple[str, ...] = (), fusion_options: dict | None = None,
+                 gate_target: str | None = None, gate_bias: float = 0.0, temporal: bool = True):
         """anchors: (3 commands, K, T, 2) k-means of how training experts depart from constant
         velocity (train.planning_anchors; T waypoints at 2 Hz: the plans' horizon); fusion_branches: "map", "agent" (s_uncer, d_uncer);
-        gate_target: None (no gate), "temporal" or "ego"; temporal: the planner gets temporal features;
-        fusion_mode, fusion_residual: fusion.FUSION_MODES, fusion.FUSION_RESIDUALS."""
-        super().__init__(d, heads, fusion_branches, fusion_input, fusion_mode, fusion_residual)
+        fusion_options: TokenPlanner's; gate_target: None (no gate), "temporal" or "ego"; temporal:
+        the planner gets temporal features."""
+        super().__init__(d, heads, fusion_branches, fusion_options)
         self.gate = UncertaintyGate(d, N_HIST, gate_target, STATUS_FEATURES, gate_bias) if gate_target else None
         self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02) if temporal else None
         self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
