@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
+from uniuncer_mini.models.baselines import constant_velocity
 from uniuncer_mini.models.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.models.gate import UncertaintyGate
 from uniuncer_mini.models.interface import select_plan, to_batch
@@ -71,15 +72,31 @@ def test_a_closed_temporal_gate_removes_history(scenes):
         torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])
 
 
-def test_a_closed_ego_gate_removes_ego_status(scenes):
+def test_a_closed_ego_gate_removes_ego_status_but_not_the_prior(scenes):
+    """The ego gate weighs the status the planner reads; the plans are still extrapolated from the
+    status as measured (constant velocity), whatever the gate says."""
     model = _model(scenes, d_uncer=True, uncer_gate=True, gate_target="ego")
     batch = to_batch(scenes, slice(0, 4))
     altered = dict(batch, ego_status=batch["ego_status"] + torch.randn_like(batch["ego_status"]))
+
+    def departure(b):  # the plans less their kinematic prior
+        out = model(b)
+        return out["trajectories"] - out["prior"][:, None, None]
     with torch.no_grad():
-        assert not torch.allclose(model(batch)["trajectories"], model(altered)["trajectories"])
+        assert not torch.allclose(departure(batch), departure(altered))
         _close_gate(model)
         assert model(batch)["gate"].shape == (4, 4, 8)
-        torch.testing.assert_close(model(batch)["trajectories"], model(altered)["trajectories"])
+        torch.testing.assert_close(model(batch)["prior"], constant_velocity(batch["ego_status"], 6))
+        torch.testing.assert_close(departure(batch), departure(altered))
+
+
+def test_the_diffusion_planners_prior_ignores_its_ego_gate(scenes):
+    model = _model(scenes, planner="diffusiondrive", d_uncer=True, uncer_gate=True, gate_target="ego",
+                   diffusion_status="history")
+    batch = to_batch(scenes, slice(0, 4))
+    with torch.no_grad():
+        _close_gate(model)
+        torch.testing.assert_close(model(batch)["prior"], constant_velocity(batch["ego_status"], 6))
 
 
 @pytest.mark.parametrize("fusion_input", ["vertices", "scale"])

@@ -29,13 +29,15 @@ DEVICES = ("cpu", "cuda")
 BENCHMARKS = ("open_loop", "navhard")
 
 # Data and schedule of each preset. The test scenes are the same for every row and seed of a
-# preset (data_seed), so rows can be compared paired, scene by scene.
+# preset (data_seed), so rows can be compared paired, scene by scene. The paper preset scores
+# 3 000: a plan collides in about 0.3 % of scenes, so with 1 000 the interval on col avg is mostly
+# counting noise.
 PRESETS = {
     "smoke": dict(train_scenes=48, planner_scenes=48, val_scenes=16, test_scenes=24, epochs=2, planner_epochs=1,
                   batch_size=16, lr=2e-3),
     "quick": dict(train_scenes=1000, planner_scenes=2000, val_scenes=200, test_scenes=500, epochs=8, planner_epochs=4,
                   batch_size=32, lr=2e-3),
-    "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=1000, epochs=10, planner_epochs=16,
+    "paper": dict(train_scenes=3000, planner_scenes=10000, val_scenes=300, test_scenes=3000, epochs=10, planner_epochs=16,
                   batch_size=32, lr=2e-3),
 }
 # The two-stage benchmark's presets: its frames have 4 s futures (so the perception stage learns

@@ -13,7 +13,8 @@ Each cascade layer (CascadeLayer) samples the BEV features at its input waypoint
 model has a BEV), cross-attends to the agent and map tokens, then to the ego query, applies an
 FFN and a FiLM modulation by the timestep, and predicts per anchor a score and offsets added to
 its input waypoints; layer 2 refines layer 1's (detached) output. With gate_target="ego" the
-paper's gate, pooled over the uncertainty-aware agent tokens, weighs the 4-frame ego status.
+paper's gate, pooled over the uncertainty-aware agent tokens, weighs the 4-frame ego status the
+ego query reads (the kinematic prior is extrapolated from the status as measured).
 
 Out: trajectories (B, 3, K, T, 2) and mode_logits (B, 3, K) (the same for every command: the
 command reaches the planner through the ego status, as in DiffusionDrive), "layers" (each layer's
@@ -163,11 +164,11 @@ class DiffusionPlanner(TokenPlanner):
         """perception (planner module docstring), ego_status (B, 4, 8), bev (B, d, H, W) or None."""
         map_t, map_keep, agent_t, agent_keep = self.tokens(perception)
         B = len(agent_t)
+        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2), from the status as measured
         gate = None
         if self.gate is not None:
             gate = self.gate(agent_t, agent_keep)
-            ego_status = UncertaintyGate.apply(gate, ego_status)
-        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2), from the (gated) status
+            ego_status = UncertaintyGate.apply(gate, ego_status)             # what the ego query reads
         status = ego_status if self.status_history else ego_status[:, -1:]
         ego = self.ego_status((status / STATUS_UNIT).flatten(1))[:, None]
         memory = torch.cat([agent_t, map_t, self.empty_token.expand(B, -1, -1)], 1)

@@ -13,7 +13,7 @@ Each element becomes one token (an MLP of its geometry, class probabilities and 
 decoder feature where there is one). Elements more likely "no object" than not are masked out of
 every attention. With s_uncer / d_uncer the branch's tokens go through the paper's fusion module
 (their b with their vertices); with uncer_gate the gate, pooled over the uncertainty-aware tokens,
-weighs the history. An ego query (ego-status history) attends to the tokens (and the temporal
+weighs the history the planner reads (not the status its plans are extrapolated from). An ego query (ego-status history) attends to the tokens (and the temporal
 features, where the planner has them) and scores 3 commands x K modes x T waypoints (6: 3 s), each the
 constant-velocity extrapolation of the ego status plus an anchor plus a predicted offset.
 """
@@ -121,6 +121,9 @@ class Planner(TokenPlanner):
         trajectories (B, 3, K, 6, 2), mode_logits (B, 3, K), gate, prior (B, 6, 2)."""
         map_t, map_keep, agent_t, agent_keep = self.tokens(perception)
         B = len(map_t)
+        # the plan's frame of reference: the status as measured, so a gate on the history the
+        # planner reads never bends the kinematics the plan is extrapolated from
+        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2)
         gate = None
         if self.gate is not None:
             gate = self.gate(torch.cat([map_t, agent_t], 1), torch.cat([map_keep, agent_keep], 1))
@@ -141,7 +144,6 @@ class Planner(TokenPlanner):
         # survive three normalised attention layers
         modes = (ego + status)[:, None, None] + self.anchor_embedding(self.anchors.flatten(-2) / POSITION_UNIT)[None]
         head = self.mode_head(modes)                                     # (B, 3, K, 13)
-        prior = constant_velocity(ego_status, self.horizon)              # (B, T, 2), from the (gated) status
         trajectories = prior[:, None, None] + self.anchors[None] + head[..., :-1].unflatten(-1, (self.horizon, 2))
         return {"trajectories": trajectories, "mode_logits": head[..., -1], "gate": gate, "prior": prior}
 
