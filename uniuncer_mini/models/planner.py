@@ -13,9 +13,10 @@ Each element becomes one token (an MLP of its geometry, class probabilities and 
 decoder feature where there is one). Elements more likely "no object" than not are masked out of
 every attention. With s_uncer / d_uncer the branch's tokens go through the paper's fusion module
 (their b with their vertices); with uncer_gate the gate, pooled over the uncertainty-aware tokens,
-weighs the history the planner reads (not the status its plans are extrapolated from). An ego query (ego-status history) attends to the tokens (and the temporal
-features, where the planner has them) and scores 3 commands x K modes x T waypoints (6: 3 s), each the
-constant-velocity extrapolation of the ego status plus an anchor plus a predicted offset.
+weighs the history the planner reads. An ego query (ego-status history) attends to the tokens (and
+the temporal features, where the planner has them) and scores 3 commands x K modes x T waypoints
+(6: 3 s), each the constant-velocity extrapolation of the ego status as measured (never gated)
+plus an anchor plus a predicted offset.
 """
 from __future__ import annotations
 
