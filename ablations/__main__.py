@@ -4,6 +4,7 @@
     python -m ablations run GRID ... --scheduler tcp://HOST:8786   (on a Dask cluster instead)
     python -m ablations tables results/NAME
     python -m ablations compare results/A results/B      (or: compare results/A paper)
+    python -m ablations pair results/A ROW_A ROW_B [--of-b results/B]   (one row against another)
     python -m ablations hard-split results/NAME          (score runs made before the hard split on it)
     python -m ablations grids                            (list the grids)
 
@@ -46,6 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("a", type=Path)
     c.add_argument("b", help="a second sweep folder, or 'paper'")
     c.add_argument("--out", type=Path, help="where to write the comparison (default: A/tables/)")
+    pr = sub.add_parser("pair", help="one row against another (of this sweep or of --of-b), paired over test scenes")
+    pr.add_argument("sweep", type=Path)
+    pr.add_argument("row_a")
+    pr.add_argument("row_b")
+    pr.add_argument("--of-b", type=Path, help="the sweep of row_b, made on the same test scenes (default: the same sweep)")
     h = sub.add_parser("hard-split", help="score the finished runs of a sweep on the hard split where they were "
                                           "not (made before it existed), then compile its tables")
     h.add_argument("sweep", type=Path)
@@ -140,6 +146,15 @@ def main(argv=None) -> int:
     if args.command == "hard-split":
         return _hard_split(args, parser)
     from uniuncer_mini.evaluation.tables import TableError, compare, compile_tables
+    if args.command == "pair":
+        from uniuncer_mini.evaluation.pair import pair_rows
+        try:
+            table = pair_rows(args.sweep, args.row_a, args.row_b, args.of_b)
+        except TableError as err:
+            parser.error(str(err))
+        print(f"A = {args.row_a} ({args.sweep}), B = {args.row_b} ({args.of_b or args.sweep})\n")
+        print(table.to_markdown(index=False, floatfmt=".3f"))
+        return 0
     if getattr(args, "out", None) is not None and args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out}: exists and is not a folder")
     try:

@@ -139,3 +139,25 @@ def test_the_ladder_places_every_row_between_ego_status_and_ground_truth(tmp_pat
     assert pairs.loc["Sensor + b", "versus"] == "sensor_perception"
     assert pairs.loc["Sensor + b", "d_l2_avg"] == pytest.approx(100 * (0.7 - 0.8) / 0.8)
     assert (tmp_path / "tables" / "ladder.md").exists()
+
+
+def test_a_row_paired_with_a_row_of_another_sweep(tmp_path, capsys):
+    """Exact changes where every scene has the same value: (0.9 - 1.2) / 1.2 on the seed both
+    finished (seed 1 of B is missing), the hard split's from its own arrays; other scenes are refused."""
+    from ablations.__main__ import main
+    from uniuncer_mini.evaluation.pair import pair_rows
+    make_sweep(tmp_path / "a", {"baseline": [1.0, 0.9], "d_uncer": [0.8, 0.9]}, hard={"baseline": 2.0, "d_uncer": 3.0})
+    make_sweep(tmp_path / "b", {"baseline": [1.2]}, hard={"baseline": 1.0})
+    table = pair_rows(tmp_path / "a", "d_uncer", "baseline", tmp_path / "b").set_index("split")
+    assert table.loc["test", "seeds"] == "0" and table.loc["test", "l2_avg A"] == pytest.approx(0.8)
+    assert table.loc["test", "Δ l2_avg %"] == f"{100 * (0.8 - 1.2) / 1.2:+.1f} [-33.3, -33.3]*"
+    assert table.loc["hard", "Δ l2_avg %"].startswith(f"{100 * (2.4 - 1.2) / 1.2:+.1f}")
+    assert main(["pair", str(tmp_path / "a"), "d_uncer", "baseline"]) == 0
+    out = capsys.readouterr().out   # one sweep: both seeds, (0.85 - 0.95) / 0.95; no collisions: no change to give
+    assert "-10.5 [-10.5, -10.5]*" in out and "| -  " in out and "nan" not in out
+    make_sweep(tmp_path / "c", {"baseline": [1.2]}, scenes=40, hard={"baseline": 1.0})
+    with pytest.raises(tables.TableError, match="other scenes"):
+        pair_rows(tmp_path / "a", "d_uncer", "baseline", tmp_path / "c")
+    with pytest.raises(SystemExit):
+        main(["pair", str(tmp_path / "a"), "no_such_row", "baseline"])
+    assert "no row 'no_such_row'" in capsys.readouterr().err

@@ -224,3 +224,25 @@ def test_readme_documents_every_array():
     readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     for name, (shape, meaning) in world.ARRAYS.items():
         assert f"| `{name}` | {shape} | {meaning} |" in readme, name
+
+
+@pytest.mark.parametrize("along_line", [True, False])
+def test_correlated_noise_is_laplace_with_the_copulas_correlation(along_line):
+    """Each draw is exactly Laplace(0, b) (Kolmogorov-Smirnov against scipy's Laplace, per b);
+    neighbours along a line, or any two vertices of a box, have the Gaussian copula's Spearman
+    correlation (6 / pi) asin(rho / 2); rho 0 is the independent draw as before."""
+    from scipy import stats
+
+    from uniuncer_mini.world.sensor import draw_noise
+    rho, n = 0.8, 20000
+    scale = np.broadcast_to(np.array([0.1, 0.5])[None, None, :], (n, 5, 2))
+    noise = draw_noise(np.random.default_rng(0), scale, rho, along_line)
+    for axis, b in enumerate((0.1, 0.5)):
+        assert stats.kstest(noise[:, 2, axis], stats.laplace(scale=b).cdf).pvalue > 0.01
+    expected = 6 / np.pi * np.arcsin(rho / 2)
+    assert stats.spearmanr(noise[:, 1, 0], noise[:, 2, 0]).statistic == pytest.approx(expected, abs=0.02)
+    far = stats.spearmanr(noise[:, 0, 1], noise[:, 4, 1]).statistic   # four steps apart along a line: rho^4
+    assert far == pytest.approx(6 / np.pi * np.arcsin((rho ** 4 if along_line else rho) / 2), abs=0.02)
+    assert abs(stats.spearmanr(noise[:, 0, 0], noise[:, 0, 1]).statistic) < 0.03     # the axes independent
+    np.testing.assert_array_equal(draw_noise(np.random.default_rng(1), scale, 0.0, along_line),
+                                  np.random.default_rng(1).laplace(0.0, scale))

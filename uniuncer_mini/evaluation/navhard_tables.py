@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from .epdms import SUB_METRICS, group_scores
-from .tables import (FLAG_COLUMNS, PAPER_DIR, TableError, _change, _fmt, _write, load_sweep, paired_changes,
+from .tables import (FLAG_COLUMNS, PAPER_DIR, TableError, _fmt, format_change, _write, load_sweep, paired_changes,
                      pairs_table)
 
 SCORES = ("epdms", "epdms_stage1", "epdms_stage2")
@@ -68,7 +68,7 @@ def stage_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, flags: di
                 cells["Δ EPDMS %"] = "baseline"
             elif row["name"] in changes.index:
                 c = changes.loc[row["name"]]
-                cells["Δ EPDMS %"] = _change(c["d_epdms"], c["d_epdms_lo"], c["d_epdms_hi"])
+                cells["Δ EPDMS %"] = format_change(c["d_epdms"], c["d_epdms_lo"], c["d_epdms_hi"])
                 nums.update(c.to_dict())
             display[label], numeric[label] = cells, nums
     return pd.DataFrame(display).T, pd.DataFrame(numeric).T
@@ -125,7 +125,7 @@ def compare_with_paper(sweep: Path) -> pd.DataFrame:
                     **{f"ours {k}": ours[k].mean() for k in SCORES},
                     "paper epdms": p, "paper epdms_stage1": stage1.loc[row["paper_row"], "epdms_stage"],
                     "paper epdms_stage2": stage2.loc[row["paper_row"], "epdms_stage"],
-                    "ours ΔEPDMS %": _change(c["d_epdms"], c["d_epdms_lo"], c["d_epdms_hi"]),
+                    "ours ΔEPDMS %": format_change(c["d_epdms"], c["d_epdms_lo"], c["d_epdms_hi"]),
                     "paper ΔEPDMS %": f"{rel_paper:+.1f}", "direction": verdict})
     if not out:
         raise TableError(f"{sweep}: no row with a paper_row has finished")

@@ -122,7 +122,8 @@ def _fmt(mean: float, sd: float, n: int, digits: int) -> str:
     return f"{mean:.{digits}f}" if n < 2 else f"{mean:.{digits}f} ± {sd:.{digits}f}"
 
 
-def _change(rel, lo, hi) -> str:
+def format_change(rel, lo, hi) -> str:
+    """A change in % with its interval, * where the interval excludes 0; - where there is none."""
     if rel != rel:
         return "-"
     star = "*" if lo > 0 or hi < 0 else ""
@@ -158,7 +159,7 @@ def build_table(info: dict, runs: pd.DataFrame, changes: pd.DataFrame, metrics: 
             c = changes.loc[row["name"]]
             for metric in ("l2_avg", "col_avg"):
                 if metric in metrics:
-                    cells[f"Δ {metric} %"] = _change(c[f"d_{metric}"], c[f"d_{metric}_lo"], c[f"d_{metric}_hi"])
+                    cells[f"Δ {metric} %"] = format_change(c[f"d_{metric}"], c[f"d_{metric}_lo"], c[f"d_{metric}_hi"])
                     nums.update({k: c[k] for k in (f"d_{metric}", f"d_{metric}_lo", f"d_{metric}_hi")})
         display[row["label"]], numeric[row["label"]] = cells, nums
     display, numeric = pd.DataFrame(display).T, pd.DataFrame(numeric).T
@@ -275,7 +276,7 @@ def ladder_table(sweep: Path, info: dict, runs: pd.DataFrame, digits: int = 3) -
                 cells[f"Δ {m} vs ego MLP %"] = "reference"
             elif name in changes.index:
                 c = changes.loc[name]
-                cells[f"Δ {m} vs ego MLP %"] = _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
+                cells[f"Δ {m} vs ego MLP %"] = format_change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
                 nums.update({f"{k}_vs_ego_mlp": c[k] for k in (f"d_{m}", f"d_{m}_lo", f"d_{m}_hi")})
             gap = means.loc[low, m] - means.loc[high, m]
             share = 100 * (means.loc[low, m] - means.loc[name, m]) / gap if gap else float("nan")
@@ -301,7 +302,7 @@ def pairs_table(sweep: Path, info: dict, changes=changes_vs_baseline,
         if row["name"] not in versus.index:
             continue
         c = versus.loc[row["name"]]
-        display[row["label"]] = {"versus": labels[other], **{name: _change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
+        display[row["label"]] = {"versus": labels[other], **{name: format_change(c[f"d_{m}"], c[f"d_{m}_lo"], c[f"d_{m}_hi"])
                                                              for m, name in columns.items()}}
         numeric[row["label"]] = {"versus": other, **c.to_dict()}
     return pd.DataFrame(display).T, pd.DataFrame(numeric).T
@@ -367,7 +368,7 @@ def compare_with_paper(sweep: Path) -> pd.DataFrame:
                 verdict = "inside noise"
             else:
                 verdict = "same" if np.sign(rel) == np.sign(rel_paper) else "opposite"
-            record.update({f"ours {m}": ours, f"paper {m}": p, f"ours Δ{m} %": _change(rel, lo, hi),
+            record.update({f"ours {m}": ours, f"paper {m}": p, f"ours Δ{m} %": format_change(rel, lo, hi),
                            f"paper Δ{m} %": f"{rel_paper:+.1f}", f"{m} direction": verdict})
         out.append(record)
     return pd.DataFrame(out)

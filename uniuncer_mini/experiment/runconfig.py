@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
 from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
 from ..models.gate import GATE_TARGETS
+from ..models.evidence import SCALE_EVIDENCE
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.model import PLANNER_READS, ModelConfig
 from ..models.planner import PERCEPTION_SOURCES
@@ -49,7 +50,7 @@ NAVHARD_PRESETS = {
     "paper": dict(train_scenes=2000, planner_scenes=4000, val_scenes=200, test_scenes=100, epochs=6, planner_epochs=8,
                   batch_size=32, lr=2e-3),
 }
-CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "dynamic_vertices": DYNAMIC_VERTICES,
+CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "scale_evidence": SCALE_EVIDENCE, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "fusion_residual": FUSION_RESIDUALS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
            "benchmark": BENCHMARKS}
@@ -65,6 +66,10 @@ class RunConfig:
     # --- where the official code differs from the paper (the paper's choice is the default) -----
     scale_activation: str = "softplus"        # "softplus" + 1e-6 (paper) or "clamp" (code: clamp(softplus, 1e-3, 5 / 10))
     dynamic_vertices: str = "corners_centre"  # "corners_centre": 4 corners + centre (paper); "centre" only (code)
+    scale_evidence: str = "query"             # b from the decoder query (paper), or "patch": plus the raster
+                                              # around each predicted vertex (ours: models.evidence)
+    map_refine: bool = False                  # each predicted map vertex moved by what the raster around it
+                                              # shows (ours: models.evidence)
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
     fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
                                               # "concat": each query + its own element's feature -> MLP (code)
@@ -187,6 +192,10 @@ def validate(cfg: RunConfig) -> None:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:
         _fail("gate_bias", f"must be in [-10, 10] (a sigmoid bias), got {cfg.gate_bias}")
+    if cfg.scale_evidence == "patch" and not (cfg.s_uncer or cfg.d_uncer):
+        _fail("scale_evidence", "'patch' adds to the Laplace heads' b, which needs s_uncer or d_uncer")
+    if (cfg.map_refine or cfg.scale_evidence != "query") and cfg.perception != "learned":
+        _fail("map_refine" if cfg.map_refine else "scale_evidence", "refines the learned perception; an instrument row has none")
     if cfg.uncertainty_source != "predicted" and not (cfg.s_uncer or cfg.d_uncer):
         _fail("uncertainty_source", f"{cfg.uncertainty_source!r} feeds the fusion module, which needs s_uncer or d_uncer")
     if cfg.uncertainty_source == "constant" and cfg.perception == "learned":

@@ -45,12 +45,19 @@ class LaplaceHead(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, n_loc + (n_vertices * 2 if laplace else 0)))
 
     def forward(self, q: torch.Tensor):
+        """q (..., d) -> (loc, b), b None for the deterministic head."""
+        loc, raw_b = self.raw(q)
+        return loc, None if raw_b is None else self.scale(raw_b)
+
+    def raw(self, q: torch.Tensor):
+        """q (..., d) -> (loc, raw scale (..., n_vertices, 2) before the activation, or None): for a
+        model that adds to the raw scale what it reads elsewhere (evidence.VertexEvidence)."""
         out = self.mlp(q)
         loc = out[..., :self.n_loc]
-        if not self.laplace:
-            return loc, None
-        raw_b = out[..., self.n_loc:].unflatten(-1, (self.n_vertices, 2))
-        return loc, positive_scale(raw_b, self.activation, self.clamp_max)
+        return loc, out[..., self.n_loc:].unflatten(-1, (self.n_vertices, 2)) if self.laplace else None
+
+    def scale(self, raw_b: torch.Tensor) -> torch.Tensor:
+        return positive_scale(raw_b, self.activation, self.clamp_max)
 
 
 def nll(mu: torch.Tensor, b: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

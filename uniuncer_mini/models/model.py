@@ -8,6 +8,8 @@ planner that reads its perception straight from the dataset.
                                              + velocity head (+ a patch at the predicted centre);
                                              each agent query + AgentPatch (its raster patch at t0,
                                              t-1, t-2) before the heads
+        [ours: evidence.VertexEvidence, the raster around each predicted vertex: map_refine moves map
+         vertices, scale_evidence="patch" adds to b]
     raster (t-3..t, dynamic channels) -> temporal encoder -> temporal features (16 tokens x 4 steps)
     perception (vertices, class probabilities, velocities, b, queries) -> planner.Planner:
         tokens -> fusion [s_uncer, d_uncer] -> gate [uncer_gate] -> ego query -> 3 commands x K modes
@@ -33,6 +35,7 @@ from torch import nn
 from ..world.observe import N_HIST
 from ..world.sensor import CHANNELS, velocity_from_levels
 from .diffusion import DiffusionPlanner
+from .evidence import VertexEvidence
 from .interface import select_plan
 from .laplace import LaplaceHead
 from .losses import losses, planning_terms
@@ -43,9 +46,12 @@ from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, 
 CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9, 12, 13]  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was, how it moves now
 VELOCITY_CHANNELS = [CHANNELS.index("velocity_x_t0"), CHANNELS.index("velocity_y_t0")]
+MAP_EVIDENCE_CHANNELS = [0, 1, 2, 3]                 # where a map vertex leaves evidence (scale_evidence="patch")
+AGENT_EVIDENCE_CHANNELS = [CHANNELS.index("vehicles_t0"), CHANNELS.index("vulnerable_t0")]
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
 BEV_HALF = torch.tensor([24.0, 24.0])
+REFINE_UNIT = 0.75                                  # metres (a pixel): map_refine's offsets are in this unit
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
 READOUT_REACH = 2                                   # pixels: how far from a predicted centre the velocity readout looks
 PLANNER_READS = ("all", "decoded", "decoded_temporal")  # what the planner of the learned model reads (ModelConfig)
@@ -58,6 +64,8 @@ class ModelConfig:
     uncer_gate: bool = False           # uncertainty-aware gate on history
     gate_target: str = "temporal"      # "temporal": T weights on temporal features; "ego": L x T on ego status
     scale_activation: str = "softplus"  # "softplus" (+1e-6, paper) or "clamp" (official code)
+    scale_evidence: str = "query"      # b from the query (paper), or "patch": + the raster around each vertex (ours)
+    map_refine: bool = False           # each map vertex moved by what the raster around it shows (ours)
     dynamic_vertices: str = "corners_centre"  # "corners_centre" (paper) or "centre" (official code)
     fusion_input: str = "vertices"     # "vertices": mu and b (paper); "scale": b only (official code)
     fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code)
@@ -92,6 +100,19 @@ def box_vertices(box: torch.Tensor) -> torch.Tensor:
     cy = y[..., None] + s[..., None] * along + c[..., None] * across
     corners = torch.stack([cx, cy], -1)
     return torch.cat([corners, torch.stack([x, y], -1)[..., None, :]], -2)
+
+
+def map_vertices(map_loc: torch.Tensor) -> torch.Tensor:
+    """(..., 40) map head locations in BEV units -> (..., 20, 2) vertices (m)."""
+    return map_loc.unflatten(-1, (N_MAP_POINTS, 2)) * BEV_HALF + BEV_CENTRE
+
+
+def agent_box(reference: torch.Tensor, box_raw: torch.Tensor) -> torch.Tensor:
+    """(..., 2) reference cell centres (m), (..., 6) agent head locations -> (..., 5) boxes (x, y, w, l, yaw)."""
+    xy = reference + box_raw[..., :2] * AGENT_OFFSET_UNIT
+    wl = torch.exp(box_raw[..., 2:4].clamp(-3, 3)) * box_raw.new_tensor([2.0, 4.5])
+    yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
+    return torch.cat([xy, wl, yaw[..., None]], -1)
 
 
 def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: bool = False) -> nn.Module:
@@ -271,6 +292,12 @@ class MiniSparseDrive(PlanningModel):
         self.agent_vertex_count = N_BOX_VERTICES if cfg.dynamic_vertices == "corners_centre" else 1
         self.map_head = LaplaceHead(d, N_MAP_POINTS * 2, N_MAP_POINTS, cfg.s_uncer, cfg.scale_activation, 5.0)
         self.agent_head = LaplaceHead(d, 6, self.agent_vertex_count, cfg.d_uncer, cfg.scale_activation, 10.0)
+        # the raster around each predicted vertex (evidence.VertexEvidence): where a map vertex lies
+        # (map_refine: a position offset) and how noisy a vertex is (scale_evidence="patch": a raw b offset)
+        b_patch = cfg.scale_evidence == "patch"
+        map_reads = (2 if cfg.map_refine else 0) + (2 if b_patch and cfg.s_uncer else 0)
+        self.map_evidence = VertexEvidence(MAP_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, map_reads) if map_reads else None
+        self.agent_evidence = VertexEvidence(AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF) if b_patch and cfg.d_uncer else None
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
         # velocity = correction + trust * readout: (vx, vy) correction and a trust logit, which starts
@@ -287,13 +314,21 @@ class MiniSparseDrive(PlanningModel):
         map_q = self.map_decoder(self.map_query.expand(B, -1, -1), tokens)
         agent_q, reference, objectness = self.agent_proposals(fine)
         agent_q = self.agent_decoder(agent_q, tokens) + self.agent_patch(raster, reference)
-        map_loc, map_b = self.map_head(map_q)
-        map_mu = map_loc.unflatten(-1, (N_MAP_POINTS, 2)) * BEV_HALF + BEV_CENTRE
-        box_raw, agent_b = self.agent_head(agent_q)
-        xy = reference + box_raw[..., :2] * AGENT_OFFSET_UNIT
-        wl = torch.exp(box_raw[..., 2:4].clamp(-3, 3)) * box_raw.new_tensor([2.0, 4.5])
-        yaw = torch.atan2(box_raw[..., 4], box_raw[..., 5])
-        box = torch.cat([xy, wl, yaw[..., None]], -1)
+        map_loc, map_raw_b = self.map_head.raw(map_q)
+        map_mu = map_vertices(map_loc)
+        if self.map_evidence is not None:  # move each vertex to where its evidence lies, and/or read its b there
+            read = self.map_evidence(raster, map_mu)
+            if self.cfg.map_refine:
+                map_mu, read = map_mu + read[..., :2] * REFINE_UNIT, read[..., 2:]
+            if read.shape[-1]:
+                map_raw_b = map_raw_b + read
+        box_raw, agent_raw_b = self.agent_head.raw(agent_q)
+        box = agent_box(reference, box_raw)
+        if self.agent_evidence is not None and agent_raw_b is not None:
+            agent_raw_b = agent_raw_b + self.agent_evidence(raster, box_vertices(box)[..., -self.agent_vertex_count:, :])
+        map_b = None if map_raw_b is None else self.map_head.scale(map_raw_b)
+        agent_b = None if agent_raw_b is None else self.agent_head.scale(agent_raw_b)
+        xy = box[..., :2]
         motion = self.motion_patch.patches(raster, xy)
         readout = velocity_readout(raster, xy)
         seen = self.motion_patch.cnn(motion).unflatten(0, xy.shape[:2])

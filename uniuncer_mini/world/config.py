@@ -29,6 +29,8 @@ class WorldConfig:
     lane_change_rate: float = 0.15   # probability that an agent changes lane during the scene
     # --- sensor (aleatoric noise; the Laplace scale of every rendered vertex is stored) ----------
     noise_mult: float = 1.0          # multiplies every Laplace scale b (0: the sensor renders the truth)
+    noise_correlation: float = 0.0   # correlation of the noise of an element's vertices (map: neighbours along a line;
+                                     # agents: a box's vertices), each still Laplace(0, b); 0: independent draws
     noise_base: float = 0.12         # Laplace scale (m) of a vertex at the ego, fully visible
     noise_range_gain: float = 0.04   # scale grows by this fraction per metre of range
     radial_anisotropy: float = 0.5   # extra scale along the viewing ray (range error > bearing error)
@@ -111,6 +113,7 @@ def validate_fields(cfg: WorldConfig) -> None:
            "weights must be >= 0 and not all zero")
     for name in ("event_rate", "lane_change_rate", "worn_paint", "artefact_rate"):
         _check(getattr(cfg, name) <= 1, name, f"is a probability, got {getattr(cfg, name)!r}")
+    _check(cfg.noise_correlation <= 1, "noise_correlation", f"is a correlation in [0, 1], got {cfg.noise_correlation!r}")
     _check(cfg.noise_base > 0, "noise_base", "must be > 0 (a Laplace scale)")
     _check(cfg.stage2_noise_mult >= 1, "stage2_noise_mult", "must be >= 1 (stage2 is the harder split)")
     _check(cfg.ego_perturbation <= 1.0, "ego_perturbation", "more than 1 m would start the ego outside its lane")

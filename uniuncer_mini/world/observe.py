@@ -10,7 +10,7 @@ from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import (CHANNELS, Raster, evidence_weight, noise_scale, occlusion, velocity_channels, visible_sides,
+from .sensor import (CHANNELS, Raster, draw_noise, evidence_weight, noise_scale, occlusion, velocity_channels, visible_sides,
                      worn)
 
 N_POINTS = 20          # vertices per map element / lane centre line
@@ -130,7 +130,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     owner = np.repeat(np.arange(n), 5)
     occluded = occlusion(verts.reshape(-1, 2), corners, owner).reshape(n, 5) if cfg.occlusion else np.zeros((n, 5), bool)
     scale = noise_scale(cfg, verts, occluded, hidden, stage2)
-    noisy = verts + rng.laplace(0.0, scale)
+    noisy = verts + draw_noise(rng, scale, cfg.noise_correlation, along_line=False)
 
     def pad(x, fill=0.0, dtype=np.float32):
         return pad_to(x, A, fill, dtype)
@@ -177,7 +177,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
     evidence[np.isin(mcls, (MAP_CLASSES.index("road_boundary"), MAP_CLASSES.index("stop_line")))] = True  # kerbs, lights
     m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2, ~evidence)
-    m_noisy = mpts + rng.laplace(0.0, m_scale)
+    m_noisy = mpts + draw_noise(rng, m_scale, cfg.noise_correlation, along_line=True)
     sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
                   map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),
                   map_occluded=pad_to(m_occ, M, False, bool))
@@ -243,7 +243,8 @@ def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, ph
               for group, base in ((~vulnerable, 4), (vulnerable, 8)) if group.any()]
     # past frames: the same noise model around the past true vertices (one draw for all of them)
     past = np.concatenate([past_poses[:, :CURRENT, :2], np.repeat(sizes[:, None], CURRENT, 1), past_poses[:, :CURRENT, 2:3]], -1)
-    past_noisy = box_to_vertices(past).transpose(1, 0, 2, 3) + rng.laplace(0.0, np.broadcast_to(scale, (CURRENT,) + scale.shape))
+    past_noisy = box_to_vertices(past).transpose(1, 0, 2, 3) + draw_noise(
+        rng, np.broadcast_to(scale, (CURRENT,) + scale.shape), cfg.noise_correlation, along_line=False)
     smeared = np.flatnonzero(sample["agent_artefact"][:n] == 1)
     if len(phantoms):
         pc = box_corners(phantoms[:, 0], phantoms[:, 1], phantoms[:, 2], phantoms[:, 3], phantoms[:, 4])

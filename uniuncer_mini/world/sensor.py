@@ -1,7 +1,8 @@
 """The sensor: where aleatoric uncertainty comes from.
 
 Every vertex the model is asked to predict (20 per map element, 5 per agent: 4 corners + centre)
-is rendered at a position drawn from Laplace(true, b) per axis, and b is stored. b grows with
+is rendered at a position drawn from Laplace(true, b) per axis, and b is stored (the draws of an
+element's vertices independent, or correlated with WorldConfig.noise_correlation: `draw_noise`). b grows with
 range, with occlusion (ray cast from the ego), on the sides of a vehicle that face away from the
 ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.noise_mult.
 
@@ -20,6 +21,7 @@ raster[c, i, j] covers x in [bev_x[0] + i * res, + res), y in [bev_y[0] + j * re
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import log_ndtr
 
 from ..geometry import NEXT_CORNER, segments_cross, vector_lengths
 from .config import WorldConfig
@@ -51,6 +53,28 @@ def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden:
     bearing = np.arctan2(pts[..., 1], pts[..., 0])
     aniso = cfg.radial_anisotropy
     return np.stack([b * (1 + aniso * np.abs(np.cos(bearing))), b * (1 + aniso * np.abs(np.sin(bearing)))], axis=-1)
+
+
+def draw_noise(rng, scale: np.ndarray, correlation: float, along_line: bool) -> np.ndarray:
+    """Laplace(0, b) noise for vertices with scale b (..., V, 2), V the vertices of an element.
+    correlation 0: independent draws. Otherwise the draws of an element are correlated through a
+    Gaussian copula, each still exactly Laplace(0, b): along a line (along_line) neighbours have
+    this correlation (AR(1): a stretch of line shifts together), for a box every pair of its
+    vertices has it (the detection is off as a whole). Independent noise averages out over an
+    element's vertices, for the planner and for the model alike; correlated noise does not."""
+    if correlation == 0:
+        return rng.laplace(0.0, scale)
+    g = rng.standard_normal(scale.shape)
+    if along_line:
+        z = np.empty_like(g)
+        z[..., 0, :] = g[..., 0, :]
+        for i in range(1, scale.shape[-2]):
+            z[..., i, :] = correlation * z[..., i - 1, :] + np.sqrt(1 - correlation ** 2) * g[..., i, :]
+    else:
+        shared = rng.standard_normal(scale.shape[:-2] + (1, scale.shape[-1]))
+        z = np.sqrt(correlation) * shared + np.sqrt(1 - correlation) * g
+    # the Laplace quantile of u = Phi(z): b sign(z) (-log(2 Phi(-|z|))), in logs for the tails
+    return -scale * np.sign(z) * (np.log(2.0) + log_ndtr(-np.abs(z)))
 
 
 def evidence_weight(scale: np.ndarray) -> np.ndarray:
