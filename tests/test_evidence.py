@@ -8,9 +8,9 @@ from scipy.stats import spearmanr
 
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.experiment.train import planning_anchors
-from uniuncer_mini.models.evidence import VertexEvidence
+from uniuncer_mini.models.evidence import MAP_EVIDENCE_CHANNELS, VertexEvidence
 from uniuncer_mini.models.interface import to_batch
-from uniuncer_mini.models.model import BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MiniSparseDrive, ModelConfig
+from uniuncer_mini.models.model import MiniSparseDrive, ModelConfig
 from uniuncer_mini.world.config import ConfigError, WorldConfig
 from uniuncer_mini.world.dataset import generate
 from uniuncer_mini.world.sensor import CHANNELS
@@ -25,7 +25,7 @@ def _pixel_centres(i, j):
 def test_vertex_patches_are_the_raster_pixels_around_each_vertex():
     """With every vertex on a pixel centre, the bilinear patch is exactly the raster's pixels
     around it (rows along x, columns along y), read by index; off the raster it is 0."""
-    reader = VertexEvidence(MAP_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF)
+    reader = VertexEvidence(MAP_EVIDENCE_CHANNELS)
     raster = torch.rand(2, len(CHANNELS), *CFG.grid_shape)
     i = torch.tensor([[[30, 5, 0], [12, 40, 63]], [[1, 2, 3], [60, 61, 62]]])   # (B, N, V) pixel rows
     j = torch.tensor([[[20, 60, 0], [33, 2, 63]], [[4, 5, 6], [7, 8, 9]]])
@@ -64,7 +64,7 @@ def test_a_reader_learns_b_from_how_faint_the_evidence_is():
     raster = torch.zeros(n, len(MAP_EVIDENCE_CHANNELS), *CFG.grid_shape)       # the channels the reader reads
     raster[:, 0, 30, 20] = brightness                                               # one pixel of evidence each
     vertex = _pixel_centres(torch.tensor(30), torch.tensor(20)).expand(n, 1, 1, 2)
-    reader = VertexEvidence(MAP_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF)
+    reader = VertexEvidence(MAP_EVIDENCE_CHANNELS)
     optimiser = torch.optim.Adam(reader.parameters(), lr=1e-2)
     for _ in range(200):
         error = torch.distributions.Laplace(0.0, scale[:, None]).sample((1,))[0].expand(n, 2)

@@ -26,16 +26,15 @@ interface of `interface`, as the baselines do.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from ..world.observe import N_HIST
-from ..world.sensor import CHANNELS, velocity_from_levels
 from .diffusion import DiffusionPlanner
-from .evidence import VertexEvidence
+from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
+                       AgentPatch, VertexEvidence, velocity_readout)
 from .interface import select_plan
 from .laplace import LaplaceHead
 from .losses import losses, planning_terms
@@ -43,17 +42,10 @@ from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
                       PlannerEnsemble, dataset_perception, decoder)
 
-CURRENT_CHANNELS = [0, 1, 2, 3, 7, 11, 6, 10, 5, 9, 12, 13]  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
-MOTION_CHANNELS = CURRENT_CHANNELS[4:]              # the dynamic ones: where each agent was, how it moves now
-VELOCITY_CHANNELS = [CHANNELS.index("velocity_x_t0"), CHANNELS.index("velocity_y_t0")]
-MAP_EVIDENCE_CHANNELS = [0, 1, 2, 3]                 # where a map vertex leaves evidence (scale_evidence="patch")
-AGENT_EVIDENCE_CHANNELS = [CHANNELS.index("vehicles_t0"), CHANNELS.index("vulnerable_t0")]
+CURRENT_CHANNELS = MAP_EVIDENCE_CHANNELS + MOTION_CHANNELS  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
-BEV_CENTRE = torch.tensor([12.0, 0.0])              # metres; the BEV spans x in [-12, 36], y in [-24, 24]
-BEV_HALF = torch.tensor([24.0, 24.0])
 REFINE_UNIT = 0.75                                  # metres (a pixel): map_refine's offsets are in this unit
 AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
-READOUT_REACH = 2                                   # pixels: how far from a predicted centre the velocity readout looks
 PLANNER_READS = ("all", "decoded", "decoded_temporal")  # what the planner of the learned model reads (ModelConfig)
 
 
@@ -214,62 +206,6 @@ class PlanningModel(nn.Module):
         return self.planning_loss(out, batch)
 
 
-class AgentPatch(nn.Module):
-    """An agent seen up close: a patch of the dynamic channels (t0, t-1, t-2, velocity), PATCH x PATCH raster
-    pixels in the ego frame around a centre, through a small CNN -> (B, A, d). The encoder's 3 m
-    cells are too coarse for an agent's heading (a car is 2.4 x 6 pixels) and its motion (at
-    10 m/s, 7 pixels per frame); a patch shows both, and how faint the agent's evidence is."""
-    PATCH = 21                # pixels: +-7.5 m at 0.75 m per pixel, an agent's last second at up to 15 m/s
-
-    def __init__(self, d: int, resolution: float = 0.75):
-        super().__init__()
-        side = math.ceil(math.ceil(self.PATCH / 2) / 2)  # after two stride-2 layers
-        self.cnn = nn.Sequential(nn.Conv2d(len(MOTION_CHANNELS), 16, 3, stride=2, padding=1), nn.ReLU(),
-                                 nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(), nn.Flatten(),
-                                 nn.Linear(32 * side * side, d))
-        steps = (torch.arange(self.PATCH) - self.PATCH // 2) * resolution
-        self.register_buffer("offsets", torch.stack(torch.meshgrid(steps, steps, indexing="ij"), -1))  # (P, P, 2) m
-
-    def patches(self, raster, centre):
-        """raster (B, C, H, W), centre (B, A, 2) m -> (B A, len(MOTION_CHANNELS), P, P), 0 off the raster."""
-        A = centre.shape[1]
-        xy = centre.detach()[:, :, None, None] + self.offsets                 # (B, A, P, P, 2) metres
-        grid = ((xy - BEV_CENTRE) / BEV_HALF).flip(-1).flatten(1, 2)          # grid_sample: (column = y, row = x)
-        patches = nn.functional.grid_sample(raster[:, MOTION_CHANNELS], grid, align_corners=False)  # (B, C, A P, P)
-        return patches.unflatten(2, (A, self.PATCH)).permute(0, 2, 1, 3, 4).flatten(0, 1)
-
-    def forward(self, raster, centre):
-        """raster (B, C, H, W); centre (B, A, 2) m -> (B, A, d)."""
-        return self.cnn(self.patches(raster, centre)).unflatten(0, centre.shape[:2])
-
-
-def velocity_readout(raster: torch.Tensor, centre: torch.Tensor, reach: int = READOUT_REACH) -> torch.Tensor:
-    """raster (B, C, H, W) in [0, 1], centre (B, A, 2) m -> (B, A, 3): the velocity sensor's reading
-    in the pixel nearest each centre that holds one, within `reach` pixels of the pixel under it
-    (vx, vy in VELOCITY_UNIT, sensor.velocity_from_levels), and 1 where there is one (else 0, 0, 0).
-    Associating a radar return with a detection by where it lies, as radar-camera fusion does
-    (CenterFusion): the world writes each reading over the pixels near its rendered centre."""
-    B, _, H, W = raster.shape
-    size = raster.new_tensor([H, W])
-    pixel_size = 2 * BEV_HALF / size
-    centre = centre.detach()
-    steps = torch.arange(-reach, reach + 1, device=raster.device)
-    offsets = torch.stack(torch.meshgrid(steps, steps, indexing="ij"), -1).flatten(0, 1)          # (K, 2)
-    cell = ((centre - (BEV_CENTRE - BEV_HALF)) / pixel_size).floor()[:, :, None] + offsets         # (B, A, K, 2)
-    inside = ((cell >= 0) & (cell < size)).all(-1)
-    dist2 = ((BEV_CENTRE - BEV_HALF + (cell + 0.5) * pixel_size - centre[:, :, None]) ** 2).sum(-1)
-    cell = torch.minimum(cell.clamp(min=0), size - 1).long()
-    flat = (cell[..., 0] * W + cell[..., 1]).flatten(1)[:, None].expand(-1, 2, -1)                # (B, 2, A K)
-    level = (raster[:, VELOCITY_CHANNELS].flatten(2).gather(2, flat) * 255).round()
-    level = level.transpose(1, 2).unflatten(1, cell.shape[1:3])                                   # (B, A, K, 2)
-    held = inside & (level[..., 0] > 0)
-    nearest = torch.where(held, dist2, torch.inf).argmin(-1)[..., None, None].expand(-1, -1, 1, 2)
-    level = level.gather(2, nearest)[:, :, 0]
-    seen = held.any(-1)
-    velocity = torch.where(seen[..., None], velocity_from_levels(level) / VELOCITY_UNIT, torch.zeros_like(level))
-    return torch.cat([velocity, seen[..., None].to(velocity.dtype)], -1)
-
-
 class MiniSparseDrive(PlanningModel):
     perceives = True
 
@@ -296,8 +232,8 @@ class MiniSparseDrive(PlanningModel):
         # (map_refine: a position offset) and how noisy a vertex is (scale_evidence="patch": a raw b offset)
         b_patch = cfg.scale_evidence == "patch"
         map_reads = (2 if cfg.map_refine else 0) + (2 if b_patch and cfg.s_uncer else 0)
-        self.map_evidence = VertexEvidence(MAP_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, map_reads) if map_reads else None
-        self.agent_evidence = VertexEvidence(AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF) if b_patch and cfg.d_uncer else None
+        self.map_evidence = VertexEvidence(MAP_EVIDENCE_CHANNELS, map_reads) if map_reads else None
+        self.agent_evidence = VertexEvidence(AGENT_EVIDENCE_CHANNELS) if b_patch and cfg.d_uncer else None
         self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
         self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
         # velocity = correction + trust * readout: (vx, vy) correction and a trust logit, which starts
