@@ -1,7 +1,8 @@
-"""One row against another, of the same sweep or of two sweeps made on the same test scenes: the
-tables' paired bootstrap over test scenes, the seeds both rows finished pooled, on the test and the
-hard split (`python -m ablations pair`). A grid's `versus` does this for rows of one grid; this is
-for a probe against the sweep it probes."""
+"""One row against another, of the same sweep or of two sweeps made on the same test scenes (the
+same dataset format, data seed and number of scenes; two worlds that differ only in the sensor
+share the scenes' truth, so they pair too): the tables' paired bootstrap over test scenes, the
+seeds both rows finished pooled, on the test and the hard split (`python -m ablations pair`).
+A grid's `versus` does this for rows of one grid; this is for a probe against the sweep it probes."""
 from __future__ import annotations
 
 import json
@@ -25,7 +26,8 @@ def _finished_seeds(sweep: Path, row: str) -> dict[int, Path]:
 
 def _scenes(folder: Path) -> tuple:
     metrics = json.loads((folder / "metrics.json").read_text())
-    return tuple(metrics.get(k) for k in SAME_SCENES)
+    config = json.loads((folder / "config.json").read_text()) if (folder / "config.json").exists() else {}
+    return tuple(metrics.get(k) for k in SAME_SCENES) + (config.get("data_seed", 0),)
 
 
 def pair_rows(sweep_a: Path, row_a: str, row_b: str, sweep_b: Path | None = None) -> pd.DataFrame:
@@ -40,8 +42,9 @@ def pair_rows(sweep_a: Path, row_a: str, row_b: str, sweep_b: Path | None = None
                          f"({sorted(ours)} and {sorted(theirs)})")
     for s in seeds:
         if _scenes(ours[s]) != _scenes(theirs[s]):
+            names = SAME_SCENES + ("data_seed",)
             raise TableError(f"seed {s}: {ours[s]} and {theirs[s]} were scored on other scenes "
-                             f"({dict(zip(SAME_SCENES, _scenes(ours[s])))} vs {dict(zip(SAME_SCENES, _scenes(theirs[s])))})")
+                             f"({dict(zip(names, _scenes(ours[s])))} vs {dict(zip(names, _scenes(theirs[s])))})")
     out = []
     for split, prefix in (("test", ""), ("hard", HARD_PREFIX)):
         a = [per_scene_averages(ours[s], prefix) for s in seeds]
