@@ -10,6 +10,7 @@ from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.experiment.train import planning_anchors
 from uniuncer_mini.models.evidence import MAP_EVIDENCE_CHANNELS, VertexEvidence
 from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.laplace import nll, positive_scale
 from uniuncer_mini.models.model import MiniSparseDrive, ModelConfig
 from uniuncer_mini.world.config import ConfigError, WorldConfig
 from uniuncer_mini.world.dataset import generate
@@ -68,13 +69,13 @@ def test_a_reader_learns_b_from_how_faint_the_evidence_is():
     optimiser = torch.optim.Adam(reader.parameters(), lr=1e-2)
     for _ in range(200):
         error = torch.distributions.Laplace(0.0, scale[:, None]).sample((1,))[0].expand(n, 2)
-        b = torch.nn.functional.softplus(reader(raster, vertex)[:, 0, 0]) + 1e-6
-        loss = (torch.log(2 * b) + error.abs() / b).mean()
+        b = positive_scale(reader(raster, vertex)[:, 0, 0])
+        loss = nll(torch.zeros_like(error), b, error).mean()
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
     with torch.no_grad():
-        b = torch.nn.functional.softplus(reader(raster, vertex)[:, 0, 0, 0])
+        b = positive_scale(reader(raster, vertex)[:, 0, 0, 0])
     assert spearmanr(b.numpy(), scale.numpy()).statistic > 0.9
 
 

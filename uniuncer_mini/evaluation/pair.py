@@ -40,11 +40,12 @@ def pair_rows(sweep_a: Path, row_a: str, row_b: str, sweep_b: Path | None = None
     if not seeds:
         raise TableError(f"{row_a} ({sweep_a}) and {row_b} ({sweep_b}) have no finished seed in common "
                          f"({sorted(ours)} and {sorted(theirs)})")
+    names = SAME_SCENES + ("data_seed",)
     for s in seeds:
-        if _scenes(ours[s]) != _scenes(theirs[s]):
-            names = SAME_SCENES + ("data_seed",)
+        a, b = _scenes(ours[s]), _scenes(theirs[s])
+        if a != b:
             raise TableError(f"seed {s}: {ours[s]} and {theirs[s]} were scored on other scenes "
-                             f"({dict(zip(names, _scenes(ours[s])))} vs {dict(zip(names, _scenes(theirs[s])))})")
+                             f"({dict(zip(names, a))} vs {dict(zip(names, b))})")
     out = []
     for split, prefix in (("test", ""), ("hard", HARD_PREFIX)):
         a = [per_scene_averages(ours[s], prefix) for s in seeds]

@@ -260,8 +260,9 @@ class MiniSparseDrive(PlanningModel):
                 map_raw_b = map_raw_b + read
         box_raw, agent_raw_b = self.agent_head.raw(agent_q)
         box = agent_box(reference, box_raw)
-        if self.agent_evidence is not None and agent_raw_b is not None:
-            agent_raw_b = agent_raw_b + self.agent_evidence(raster, box_vertices(box)[..., -self.agent_vertex_count:, :])
+        agent_vertices = box_vertices(box)
+        if self.agent_evidence is not None:  # only with d_uncer, so there is a raw b to add to
+            agent_raw_b = agent_raw_b + self.agent_evidence(raster, agent_vertices[..., -self.agent_vertex_count:, :])
         map_b = None if map_raw_b is None else self.map_head.scale(map_raw_b)
         agent_b = None if agent_raw_b is None else self.agent_head.scale(agent_raw_b)
         xy = box[..., :2]
@@ -272,7 +273,7 @@ class MiniSparseDrive(PlanningModel):
         velocity = (head[..., :2] + torch.sigmoid(head[..., 2:]) * readout[..., :2]) * VELOCITY_UNIT
         return {"map_query": map_q, "agent_query": agent_q, "map_logits": self.map_class(map_q),
                 "agent_logits": self.agent_class(agent_q), "map_mu": map_mu, "map_b": map_b,
-                "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": box_vertices(box), "agent_b": agent_b,
+                "agent_box": box, "agent_box_raw": box_raw, "agent_vertices": agent_vertices, "agent_b": agent_b,
                 "agent_velocity": velocity, "objectness": objectness,
                 "bev": tokens.transpose(1, 2).unflatten(-1, (self.encoder.grid, self.encoder.grid))}  # (B, d, 8, 8)
 
