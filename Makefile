@@ -22,7 +22,7 @@ run: $(STAMP)
 	$(BIN)/python -m ablations run nuscenes_ablation --preset quick --seeds 0 --out results/quick
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --maxprocesses 4  # one process per core, at most 4 (each holds torch)
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadgroup  # one process per core, at most 4 (each holds torch); grouped tests share a process
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

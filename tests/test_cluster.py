@@ -49,15 +49,11 @@ def dask_cluster(tmp_path):
         with Client(address, timeout=30) as client:
             client.wait_for_workers(2, timeout=60)
         yield address, dict(zip(("w0", "w1"), workers)), env
-    finally:
+    finally:  # SIGKILL: on SIGTERM a worker waits for its task to finish (20 s and more)
         for p in procs:
             if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
         log.close()
 
 
