@@ -246,3 +246,28 @@ def test_correlated_noise_is_laplace_with_the_copulas_correlation(along_line):
     assert abs(stats.spearmanr(noise[:, 0, 0], noise[:, 0, 1]).statistic) < 0.03     # the axes independent
     np.testing.assert_array_equal(draw_noise(np.random.default_rng(1), scale, 0.0, along_line),
                                   np.random.default_rng(1).laplace(0.0, scale))
+
+
+def test_element_noise_spread_gives_each_element_a_log_normal_factor_on_b():
+    """Same truth; each agent's b is the b of the world without the spread times one factor for all
+    its vertices, log-normal with mean 1 and the configured s.d. of the log; its noise is still
+    Laplace(0, b); on map elements whose paint cannot wear (road boundaries), the same factor law."""
+    from scipy import stats
+    spread = 0.7
+    plain = world.generate(WorldConfig(), 150, seed=5, progress=False)
+    spread_out = world.generate(WorldConfig(element_noise_spread=spread), 150, seed=5, progress=False)
+    for k in ("agent_vertices", "map_points", "ego_future", "agent_class"):
+        np.testing.assert_array_equal(plain[k], spread_out[k])
+    real = plain["agent_class"] >= 0
+    ratio = spread_out["agent_scale"][real] / plain["agent_scale"][real]            # (n, 5, 2)
+    np.testing.assert_allclose(ratio, ratio[:, :1, :1] * np.ones_like(ratio), rtol=1e-5)
+    log_factor = np.log(ratio[:, 0, 0])
+    assert log_factor.std() == pytest.approx(spread, rel=0.06)
+    assert np.exp(log_factor).mean() == pytest.approx(1.0, abs=0.05)
+    noise = (spread_out["agent_noisy"] - spread_out["agent_vertices"])[real] / spread_out["agent_scale"][real]
+    assert stats.kstest(noise.ravel(), stats.laplace.cdf).pvalue > 0.01
+    boundary = plain["map_class"] == 1
+    map_factor = spread_out["map_scale"][boundary][:, 0, 0] / plain["map_scale"][boundary][:, 0, 0]
+    assert np.log(map_factor).std() == pytest.approx(spread, rel=0.06)
+    with pytest.raises(ConfigError, match="element_noise_spread"):
+        WorldConfig(element_noise_spread=-0.1)

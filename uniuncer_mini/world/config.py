@@ -39,6 +39,8 @@ class WorldConfig:
     hidden_side_gain: float = 1.5    # scale multiplier is 1 + this for vehicle corners on sides facing away
     worn_paint: float = 0.15         # share of lane-divider and crossing vertices on worn paint (faint evidence)
     worn_noise_gain: float = 2.0     # scale multiplier is 1 + this on worn paint
+    element_noise_spread: float = 0.0  # s.d. of log of a per-element factor on b (mean 1): an agent's or map element's
+                                       # return quality (reflectivity, paint), which its geometry does not tell; 0: none
     velocity_noise: float = 0.4      # (1/s) an agent's measured (Doppler-like) velocity has Laplace scale (m/s) this times its centre's b (m)
     # --- stage2 ("hard") split: renderer-like artefacts -------------------------------------------
     stage2_noise_mult: float = 2.0   # all scales multiplied by this in stage2
@@ -114,6 +116,7 @@ def validate_fields(cfg: WorldConfig) -> None:
     for name in ("event_rate", "lane_change_rate", "worn_paint", "artefact_rate"):
         _check(getattr(cfg, name) <= 1, name, f"is a probability, got {getattr(cfg, name)!r}")
     _check(cfg.noise_correlation <= 1, "noise_correlation", f"is a correlation in [0, 1], got {cfg.noise_correlation!r}")
+    _check(cfg.element_noise_spread >= 0, "element_noise_spread", f"is a standard deviation, >= 0, got {cfg.element_noise_spread!r}")
     _check(cfg.noise_base > 0, "noise_base", "must be > 0 (a Laplace scale)")
     _check(cfg.stage2_noise_mult >= 1, "stage2_noise_mult", "must be >= 1 (stage2 is the harder split)")
     _check(cfg.ego_perturbation <= 1.0, "ego_perturbation", "more than 1 m would start the ego outside its lane")

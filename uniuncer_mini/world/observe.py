@@ -10,7 +10,7 @@ from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
-from .sensor import (CHANNELS, Raster, draw_noise, evidence_weight, noise_scale, occlusion, velocity_channels, visible_sides,
+from .sensor import (CHANNELS, Raster, draw_noise, element_factor, evidence_weight, noise_scale, occlusion, velocity_channels, visible_sides,
                      worn)
 
 N_POINTS = 20          # vertices per map element / lane centre line
@@ -129,7 +129,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     hidden = np.concatenate([~corner_seen & wide[:, None], np.zeros((n, 1), bool)], 1)
     owner = np.repeat(np.arange(n), 5)
     occluded = occlusion(verts.reshape(-1, 2), corners, owner).reshape(n, 5) if cfg.occlusion else np.zeros((n, 5), bool)
-    scale = noise_scale(cfg, verts, occluded, hidden, stage2)
+    scale = noise_scale(cfg, verts, occluded, hidden, stage2) * element_factor(rng, cfg, n)[:, None, None]
     noisy = verts + draw_noise(rng, scale, cfg.noise_correlation, along_line=False)
 
     def pad(x, fill=0.0, dtype=np.float32):
@@ -176,7 +176,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
              else np.zeros(mpts.shape[:2], bool))
     evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
     evidence[np.isin(mcls, (MAP_CLASSES.index("road_boundary"), MAP_CLASSES.index("stop_line")))] = True  # kerbs, lights
-    m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2, ~evidence)
+    m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2, ~evidence) * element_factor(rng, cfg, len(mpts))[:, None, None]
     m_noisy = mpts + draw_noise(rng, m_scale, cfg.noise_correlation, along_line=True)
     sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
                   map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),

@@ -4,7 +4,9 @@ Every vertex the model is asked to predict (20 per map element, 5 per agent: 4 c
 is rendered at a position drawn from Laplace(true, b) per axis, and b is stored (the draws of an
 element's vertices independent, or correlated with WorldConfig.noise_correlation: `draw_noise`). b grows with
 range, with occlusion (ray cast from the ego), on the sides of a vehicle that face away from the
-ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.noise_mult.
+ego, on worn paint, and in the stage2 split; all of it scales with WorldConfig.noise_mult. With
+WorldConfig.element_noise_spread each element's b also carries a factor of its own (`element_factor`),
+which nothing in the element's geometry tells: only its b, or its evidence, shows it.
 
 Every vertex leaves evidence, and its intensity fades as its b grows (`evidence_weight`), so an
 ideal observer of the raster could read b back: a far corner or worn paint is faint, not absent.
@@ -53,6 +55,15 @@ def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden:
     bearing = np.arctan2(pts[..., 1], pts[..., 0])
     aniso = cfg.radial_anisotropy
     return np.stack([b * (1 + aniso * np.abs(np.cos(bearing))), b * (1 + aniso * np.abs(np.sin(bearing)))], axis=-1)
+
+
+def element_factor(rng, cfg: WorldConfig, n: int) -> np.ndarray:
+    """(n,) factors on the b of n elements, one each: log-normal with mean 1 and s.d. of the log
+    WorldConfig.element_noise_spread. At 0 they are ones and nothing is drawn (the world as before)."""
+    spread = cfg.element_noise_spread
+    if spread == 0:
+        return np.ones(n)
+    return np.exp(spread * rng.standard_normal(n) - spread ** 2 / 2)
 
 
 def draw_noise(rng, scale: np.ndarray, correlation: float, along_line: bool) -> np.ndarray:
