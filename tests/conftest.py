@@ -11,16 +11,10 @@ from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
 
 
-# The slowest tests (about 30-60 s each: sweeps, the cluster, notebooks), started first so that
-# the processes of pytest-xdist finish together instead of one waiting on a late long test.
-SLOWEST_FIRST = ("test_a_sweep_on_dask_survives", "test_sweep_end_to_end_then_resume", "test_navhard_sweep.py",
-                 "test_notebook_runs[05", "test_notebook_runs[03", "test_notebook_runs[02")
-
-
 def pytest_collection_modifyitems(items):
-    def rank(item):
-        return next((i for i, name in enumerate(SLOWEST_FIRST) if name in item.nodeid), len(SLOWEST_FIRST))
-    items.sort(key=rank)  # stable: the rest keep their order
+    """Tests marked slow (sweeps, the cluster, notebooks: 10-80 s each) start first, so that the
+    processes of pytest-xdist finish together instead of one waiting on a late long test."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the rest keep their order
 
 
 @pytest.fixture(scope="session")

@@ -92,6 +92,7 @@ def test_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, two_rows):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cache):
     out = tmp_path / "sweep"
     proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "1", "--out", out], shared_cache,

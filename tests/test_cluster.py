@@ -57,6 +57,7 @@ def dask_cluster(tmp_path):
         log.close()
 
 
+@pytest.mark.slow
 def test_a_sweep_on_dask_survives_a_killed_worker(tmp_path, dask_cluster):
     address, workers, env = dask_cluster
     grid = tmp_path / "two_rows.toml"

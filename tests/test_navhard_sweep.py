@@ -15,7 +15,7 @@ from uniuncer_mini.evaluation.navhard_tables import per_group_scores
 from uniuncer_mini.experiment.runconfig import NAVHARD_PRESETS, RunConfig
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.xdist_group("navhard_sweep")  # one process: the sweep fixture runs once
+pytestmark = [pytest.mark.xdist_group("navhard_sweep"), pytest.mark.slow]  # one process: the sweep fixture runs once
 GRID = """title = "two-stage smoke"
 paper = "tab3_navhard_ablation.csv"
 benchmark = "navhard"

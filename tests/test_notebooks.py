@@ -40,6 +40,7 @@ def _sweep_with_a_noise_grid(folder):
     make_sweep(folder, l2, rows=rows)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SMOKE))
 def test_notebook_runs(name, tmp_path):
     parameters = {k: v.replace("{tmp}", str(tmp_path)) if isinstance(v, str) else v for k, v in SMOKE[name].items()}
