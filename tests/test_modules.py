@@ -114,6 +114,33 @@ def test_fusion_shapes_and_attention(fusion_input):
     assert not torch.allclose(out, fusion("map", q, mu, b * 3))
 
 
+def test_uncertainty_encoder_is_pointnet_relu_then_max_in_values_and_gradients():
+    """Uncer_enc as PointNet writes it, ReLU on every vertex then max over the element's vertices,
+    equals ours (max, then ReLU) bit for bit, forward and backward, ties between duplicated
+    vertices and elements with no positive pre-activation included."""
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("map",), heads=4)
+    mu, b = torch.randn(3, 6, 20, 2) * 10, torch.rand(3, 6, 20, 2) + 0.1
+    mu[:, :, 10:], b[:, :, 10:] = mu[:, :, :1], b[:, :, :1]  # duplicated vertices: ties in the max
+    mu[0, 0], b[0, 0] = -1e3, 1e-3                           # far out: many channels below 0 on every vertex
+    assert (fusion.vertex_layer(torch.cat([mu / 10, b.log()], -1))[0, 0] < 0).all(-2).any()
+
+    mu.requires_grad_(True)
+    b.requires_grad_(True)  # in the joint stage the planner's loss reaches the heads through the encoder
+
+    def grads(encode):
+        fusion.zero_grad()
+        mu.grad = b.grad = None
+        out = encode()
+        (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
+        return out.detach(), [p.grad.clone() for p in fusion.parameters() if p.grad is not None] + [mu.grad, b.grad]
+    ours, ours_grads = grads(lambda: fusion.encode(mu, b))
+    pointnet, pointnet_grads = grads(lambda: fusion.element_layer(
+        torch.relu(fusion.vertex_layer(torch.cat([mu / 10, b.log()], -1))).amax(-2)))
+    assert torch.equal(ours, pointnet)
+    assert len(ours_grads) == 6 and all(torch.equal(g, h) for g, h in zip(ours_grads, pointnet_grads))
+
+
 def test_concat_fusion_is_each_query_with_its_own_element_by_hand():
     """The official code's fusion: LayerNorm(q + MLP([q, E^u])), E^u the element's own feature;
     another element's b leaves a query untouched, where attention mixes the whole branch."""

@@ -63,7 +63,10 @@ class UncertaintyFusion(nn.Module):
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
         log_b = torch.log(b.clamp_min(1e-6))  # a noiseless world (noise_mult 0) has b = 0
         parts = [log_b] if self.fusion_input == "scale" else [mu / POSITION_UNIT, log_b]
-        return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1))).amax(dim=-2))
+        # max_v relu(z_v) = relu(max_v z_v), values and gradients alike: the ReLU runs on one row
+        # per element instead of one per vertex (in a planner step on 32 map elements of 20
+        # vertices, the per-vertex ReLU and its backward were a seventh of the step)
+        return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1)).amax(dim=-2)))
 
     def forward(self, branch: str, queries: torch.Tensor, mu: torch.Tensor, b: torch.Tensor,
                 keep: torch.Tensor | None = None) -> torch.Tensor:
