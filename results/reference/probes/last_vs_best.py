@@ -1,5 +1,5 @@
 """A sweep's rows re-scored on the test split from last.pt (the last epoch) beside best.pt (lowest
-validation L2), seeds 0-2:
+validation L2), the seeds 0-2 the sweep finished:
 
     python results/reference/probes/last_vs_best.py SWEEP ROW [ROW ...]
 """
@@ -13,6 +13,8 @@ test = None
 for row in rows:
     for s in range(3):
         d = sweep / "runs" / f"{row}__seed{s}"
+        if not (d / "metrics.json").exists():
+            continue
         cfg, model = load_model(d, "last.pt")
         if test is None:
             test = test_split(cfg, progress=False)
