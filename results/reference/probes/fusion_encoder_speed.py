@@ -7,10 +7,11 @@ and the full model's joint step (perception and planner).
 
     python results/reference/probes/fusion_encoder_speed.py
 """
+import time
+
 import numpy as np
 import torch
 import torch.nn.functional as F
-import time
 
 from uniuncer_mini.experiment.run import build_model, datasets
 from uniuncer_mini.experiment.runconfig import RunConfig
