@@ -9,6 +9,13 @@ from conftest import make_sweep
 from uniuncer_mini.evaluation import tables
 
 
+def test_the_caption_names_the_rows_with_fewer_seeds(tmp_path):
+    make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8]})
+    md = tables.compile_tables(tmp_path)["tab4"]["markdown"]
+    assert "over 2 seeds (0, 1); d_uncer: 0 only, 50 test scenes" in md
+    assert tables.compile_tables(tmp_path)["tab4"]["numeric"].loc["+D-Uncer", "n_seeds"] == 1
+
+
 def test_means_sd_and_bold(tmp_path):
     make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8, 0.9]})
     written = tables.compile_tables(tmp_path)
@@ -20,7 +27,7 @@ def test_means_sd_and_bold(tmp_path):
     assert display.loc["+D-Uncer", "D-Uncer"] == "✓" and display.loc["Baseline", "D-Uncer"] == ""
     assert display.loc["+D-Uncer", "l2_avg"] == "0.850 ± 0.071"
     md = (tmp_path / "tables" / "tab4.md").read_text()
-    assert "**0.850 ± 0.071**" in md and "2 seed(s) (0, 1), 50 test scenes" in md
+    assert "**0.850 ± 0.071**" in md and "over 2 seeds (0, 1), 50 test scenes" in md
     tex = (tmp_path / "tables" / "tab4.tex").read_text()
     assert "\\toprule" in tex and "\\bottomrule" in tex and "\\bfseries 0.850 $\\pm$ 0.071" in tex
     # the change vs the baseline: (0.85 - 1.1) / 1.1, exact since every scene has the same value

@@ -12,7 +12,7 @@ import pandas as pd
 
 from .epdms import SUB_METRICS, group_scores
 from .tables import (FLAG_COLUMNS, PAPER_DIR, TableError, _fmt, format_change, _write, load_sweep, paired_changes,
-                     pairs_table)
+                     pairs_table, seeds_phrase)
 
 SCORES = ("epdms", "epdms_stage1", "epdms_stage2")
 
@@ -78,8 +78,7 @@ def compile_tables(sweep: Path, info: dict, runs: pd.DataFrame) -> dict:
     """Write the sweep's tables: `navhard` (Tab. 2 / Tab. 3 layout, a flag column for each module
     the grid turns on) and `pairs`; returns {name: {"markdown", "display", "numeric"}}."""
     changes = epdms_changes(sweep, info)
-    seeds = sorted(runs["seed"].unique())
-    caption = (f"{{layout}}: {info['grid']['title']}. Mean over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
+    caption = (f"{{layout}}: {info['grid']['title']}. Mean over {seeds_phrase(runs)}, "
                f"{int(runs['test_scenes'].max())} groups, preset {info['preset']}, human filter on stage 1: "
                f"{runs['human_filter'].iloc[0]} variant. Sub-metrics (means over seeds; their s.d. in the csv) and EPDMS in %; EPDMS mean ± s.d.; "
                "Δ: change of the final EPDMS vs the baseline row in % [paired bootstrap 95 % interval over groups, "

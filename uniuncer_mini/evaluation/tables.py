@@ -116,6 +116,16 @@ def paired_changes(sweep: Path, info: dict, per_unit, baseline: str | None = Non
     return pd.DataFrame(out).T
 
 
+def seeds_phrase(runs: pd.DataFrame) -> str:
+    """The seeds a table's means are over, for its caption: "3 seeds (0, 1, 2)", and the rows
+    that finished fewer, by name ("; sensor_perception_b: 0, 1 only")."""
+    seeds = sorted(runs["seed"].unique())
+    phrase = f"{len(seeds)} seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))})"
+    fewer = [f"{row}: {', '.join(map(str, sorted(g)))} only" for row, g in runs.groupby("row", sort=False)["seed"]
+             if g.nunique() < len(seeds)]
+    return phrase + "".join(f"; {f}" for f in fewer)
+
+
 def _fmt(mean: float, sd: float, n: int, digits: int) -> str:
     if mean != mean:
         return "-"
@@ -193,9 +203,8 @@ def compile_tables(sweep) -> dict:
         from . import navhard_tables
         return navhard_tables.compile_tables(sweep, info, runs)
     changes = changes_vs_baseline(sweep, info)
-    seeds = sorted(runs["seed"].unique())
     scenes = int(runs["test_scenes"].max())
-    base = (f"{{layout}}: {info['grid']['title']}. Mean ± s.d. over {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
+    base = (f"{{layout}}: {info['grid']['title']}. Mean ± s.d. over {seeds_phrase(runs)}, "
             f"{scenes} test scenes, preset {info['preset']}.")
     delta = (" Δ: change of the average vs the baseline row in %, [paired bootstrap 95 % interval over test "
              "scenes, seeds paired: it does not cover seed-to-seed variance, the s.d. does]; * where the interval "
