@@ -222,15 +222,33 @@ def test_cross_attention_matches_torch_multihead_attention(record_weights):
                 torch.testing.assert_close(weights[i], expected_weights, rtol=1e-5, atol=1e-6)
 
 
-def test_branch_linear_initialises_as_nn_linear():
-    """Each branch's weights drawn as nn.Linear draws them: uniform on +-1 / sqrt(n_in)."""
+def test_branch_linear_is_one_nn_linear_per_branch_from_the_same_random_numbers():
     torch.manual_seed(0)
-    layer = BranchLinear(2, 64, 256)
-    bound = 1 / 64 ** 0.5
-    assert layer.weight.abs().max() <= bound and layer.weight.abs().max() > 0.99 * bound
-    assert abs(layer.weight.std().item() - bound / 3 ** 0.5) < 0.01 * bound   # s.d. of U(-a, a): a / sqrt(3)
-    x = torch.randn(2, 3, 4, 64)
-    torch.testing.assert_close(layer(x), x @ layer.weight[:, None] + layer.bias[:, None])
+    ours = BranchLinear(2, 16, 24)
+    torch.manual_seed(0)
+    references = [torch.nn.Linear(16, 24) for _ in range(2)]
+    x = torch.randn(2, 3, 4, 16)
+    for i, reference in enumerate(references):
+        assert torch.equal(ours.weight[i], reference.weight.T) and torch.equal(ours.bias[i, 0], reference.bias)
+        torch.testing.assert_close(ours(x)[i], reference(x[i]))
+
+
+@pytest.mark.parametrize("mode", ["attention", "concat"])
+def test_the_fusion_draws_its_weights_as_one_module_per_branch_did(mode):
+    """The encoder, then each branch's layers as nn.Linear, branch by branch: a planner built with
+    a seed starts from the weights it had when each branch was a module of its own."""
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
+    torch.manual_seed(0)
+    encoder = [torch.nn.Linear(4, 16), torch.nn.Linear(16, 16)]
+    shapes = [(16, 16), (16, 32), (16, 16)] if mode == "attention" else [(32, 16), (16, 16)]
+    per_branch = [[torch.nn.Linear(*shape) for shape in shapes] for _ in range(2)]
+    layers = [fusion.combine.query, fusion.combine.key_value, fusion.combine.out] if mode == "attention" else \
+        [fusion.combine["hidden"], fusion.combine["out"]]
+    assert torch.equal(fusion.vertex_layer.weight, encoder[0].weight) and torch.equal(fusion.element_layer.bias, encoder[1].bias)
+    for i, references in enumerate(per_branch):
+        for ours, reference in zip(layers, references):
+            assert torch.equal(ours.weight[i], reference.weight.T) and torch.equal(ours.bias[i, 0], reference.bias)
 
 
 def test_box_vertices_match_geometry():
