@@ -251,6 +251,26 @@ def test_the_fusion_draws_its_weights_as_one_module_per_branch_did(mode):
             assert torch.equal(ours.weight[i], reference.weight.T) and torch.equal(ours.bias[i, 0], reference.bias)
 
 
+@pytest.mark.parametrize("mode", ["attention", "concat"])
+def test_a_checkpoint_from_one_module_per_branch_loads_into_the_stacked_weights(mode):
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
+    with torch.no_grad():
+        fusion.norm_weight.uniform_(0.5, 1.5)
+    old = {k: v for k, v in fusion.state_dict().items() if not k.startswith(("combine.", "norm_"))}
+    names = {"query": "query", "key_value": "key_value", "out": "out"} if mode == "attention" else {"hidden": "0", "out": "2"}
+    for i, branch in enumerate(fusion.branches):    # the layout of per-branch nn.Linear and nn.LayerNorm modules
+        for layer, old_name in names.items():
+            stacked = fusion.combine.get_submodule(layer) if mode == "attention" else fusion.combine[layer]
+            old[f"combine.{branch}.{old_name}.weight"] = stacked.weight[i].T.clone()
+            old[f"combine.{branch}.{old_name}.bias"] = stacked.bias[i, 0].clone()
+        old[f"norm.{branch}.weight"], old[f"norm.{branch}.bias"] = fusion.norm_weight[i].clone(), fusion.norm_bias[i].clone()
+    loaded = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
+    loaded.load_state_dict(old)
+    for k, v in fusion.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v), k
+
+
 def test_box_vertices_match_geometry():
     boxes = np.array([[1.0, 2.0, 1.8, 4.5, 0.3], [-5.0, 0.5, 0.6, 0.6, -2.5], [10.0, -3.0, 2.5, 10.0, 3.1]])
     torch.testing.assert_close(box_vertices(torch.tensor(boxes)), torch.tensor(box_to_vertices(boxes)))

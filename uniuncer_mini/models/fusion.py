@@ -97,6 +97,23 @@ class UncertaintyFusion(nn.Module):
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
         self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N + 1), head-averaged, key 0 the null key
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Checkpoints saved when each branch was a module of its own (combine.<branch>.<layer>,
+        norm.<branch>) load into the stacked weights."""
+        layers = {"query": "query", "key_value": "key_value", "out": "out"} if self.mode == "attention" else {"0": "hidden", "2": "out"}
+        for old, new in layers.items():
+            for part in ("weight", "bias"):
+                keys = [f"{prefix}combine.{branch}.{old}.{part}" for branch in self.branches]
+                if all(k in state_dict for k in keys):
+                    per_branch = [state_dict.pop(k) for k in keys]
+                    state_dict[f"{prefix}combine.{new}.{part}"] = torch.stack(
+                        [w.T if part == "weight" else w[None] for w in per_branch])
+        for part in ("weight", "bias"):
+            keys = [f"{prefix}norm.{branch}.{part}" for branch in self.branches]
+            if all(k in state_dict for k in keys):
+                state_dict[f"{prefix}norm_{part}"] = torch.stack([state_dict.pop(k) for k in keys])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
         log_b = torch.log(b.clamp_min(1e-6))  # a noiseless world (noise_mult 0) has b = 0
