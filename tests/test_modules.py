@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
 from uniuncer_mini.models.baselines import constant_velocity
-from uniuncer_mini.models.fusion import BranchLinear, UncertaintyFusion
+from uniuncer_mini.models.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.models.gate import UncertaintyGate
 from uniuncer_mini.models.interface import select_plan, to_batch
 from uniuncer_mini.models.losses import planning_terms
@@ -104,45 +104,14 @@ def test_fusion_shapes_and_attention(fusion_input):
     fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, fusion_input=fusion_input)
     fusion.record_weights = True
     q, mu, b = torch.randn(2, 7, 16), torch.randn(2, 7, 20, 2) * 10, torch.rand(2, 7, 20, 2) + 0.1
-    inputs = {"map": (q, mu, b, None), "agent": (torch.randn(2, 3, 16), mu[:, :3, :5], b[:, :3, :5], None)}
-    out = fusion(inputs)
-    assert out["map"].shape == q.shape and out["agent"].shape == (2, 3, 16)
+    out = fusion("map", q, mu, b)
+    assert out.shape == q.shape
     weights = fusion.last_weights["map"]
     assert weights.shape == (2, 7, 8) and torch.allclose(weights.sum(-1), torch.ones(2, 7))  # + the null key
-    assert fusion.last_weights["agent"].shape == (2, 3, 4)
+    out_agent = fusion("agent", torch.randn(2, 3, 16), mu[:, :3, :5], b[:, :3, :5])
+    assert out_agent.shape == (2, 3, 16)
     # the fused queries depend on the scales
-    assert not torch.allclose(out["map"], fusion({**inputs, "map": (q, mu, b * 3, None)})["map"])
-
-
-def _torch_attention(fusion, i: int) -> torch.nn.MultiheadAttention:
-    """nn.MultiheadAttention with branch i's weights of the fusion's attention."""
-    attention = fusion.combine
-    reference = torch.nn.MultiheadAttention(fusion.vertex_layer.out_features, attention.heads, batch_first=True)
-    with torch.no_grad():
-        reference.in_proj_weight.copy_(torch.cat([attention.query.weight[i].T, attention.key_value.weight[i].T]))
-        reference.in_proj_bias.copy_(torch.cat([attention.query.bias[i, 0], attention.key_value.bias[i, 0]]))
-        reference.out_proj.weight.copy_(attention.out.weight[i].T)
-        reference.out_proj.bias.copy_(attention.out.bias[i, 0])
-    return reference
-
-
-def test_both_branches_in_one_call_are_each_branch_by_hand_with_torch_attention():
-    """LayerNorm(q + MHA(q, [0; E^u], E^u)) per branch, each with its own weights, the null key
-    always a key: the stacked call equals it for branches of different sizes (one padded)."""
-    torch.manual_seed(0)
-    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4)
-    with torch.no_grad():  # distinct LayerNorm weights per branch, so a swapped branch would show
-        fusion.norm_weight.uniform_(0.5, 1.5)
-        fusion.norm_bias.uniform_(-0.5, 0.5)
-    inputs = {"map": (torch.randn(3, 7, 16), torch.randn(3, 7, 20, 2) * 10, torch.rand(3, 7, 20, 2) + 0.1, torch.rand(3, 7) > 0.3),
-              "agent": (torch.randn(3, 4, 16), torch.randn(3, 4, 5, 2) * 10, torch.rand(3, 4, 5, 2) + 0.1, torch.rand(3, 4) > 0.3)}
-    inputs["agent"][3][0] = False  # a scene with no agent: only the null key
-    out = fusion(inputs)
-    for i, (name, (q, mu, b, keep)) in enumerate(inputs.items()):
-        features = F.pad(fusion.encode(mu, b), (0, 0, 1, 0))
-        attended, _ = _torch_attention(fusion, i)(q, features, features, key_padding_mask=~F.pad(keep, (1, 0), value=True))
-        by_hand = F.layer_norm(q + attended, (16,), fusion.norm_weight[i], fusion.norm_bias[i])
-        torch.testing.assert_close(out[name], by_hand, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(out, fusion("map", q, mu, b * 3))
 
 
 def test_uncertainty_encoder_is_pointnet_relu_then_max_in_values_and_gradients():
@@ -179,16 +148,16 @@ def test_concat_fusion_is_each_query_with_its_own_element_by_hand():
     fusion = UncertaintyFusion(16, ("map",), heads=4, mode="concat")
     q, mu, b = torch.randn(2, 7, 16), torch.randn(2, 7, 20, 2) * 10, torch.rand(2, 7, 20, 2) + 0.1
     enc = fusion.element_layer(torch.relu(fusion.vertex_layer(torch.cat([mu / 10, b.log()], -1))).amax(-2))
-    hidden, last = fusion.combine["hidden"], fusion.combine["out"]
-    mlp = torch.relu(torch.cat([q, enc], -1) @ hidden.weight[0] + hidden.bias[0]) @ last.weight[0] + last.bias[0]
-    by_hand = F.layer_norm(q + mlp, (16,))
-    torch.testing.assert_close(fusion({"map": (q, mu, b, None)})["map"], by_hand)
+    first, _, second = fusion.combine["map"]
+    by_hand = F.layer_norm(q + second(torch.relu(first(torch.cat([q, enc], -1)))), (16,),
+                           fusion.norm["map"].weight, fusion.norm["map"].bias)
+    torch.testing.assert_close(fusion("map", q, mu, b), by_hand)
     other = b.clone()
     other[:, 3] *= 5
-    changed = (fusion({"map": (q, mu, other, None)})["map"] - fusion({"map": (q, mu, b, None)})["map"]).abs().amax(-1) > 1e-6
+    changed = (fusion("map", q, mu, other) - fusion("map", q, mu, b)).abs().amax(-1) > 1e-6
     assert changed[:, 3].all() and not changed[:, [0, 1, 2, 4, 5, 6]].any()
     attention = UncertaintyFusion(16, ("map",), heads=4)
-    assert ((attention({"map": (q, mu, other, None)})["map"] - attention({"map": (q, mu, b, None)})["map"]).abs().amax(-1) > 1e-6).all()
+    assert ((attention("map", q, mu, other) - attention("map", q, mu, b)).abs().amax(-1) > 1e-6).all()
 
 
 @pytest.mark.parametrize("mode", ["attention", "concat"])
@@ -197,78 +166,32 @@ def test_a_zero_initialised_fusion_starts_as_the_identity_and_learns(mode):
     fusion = UncertaintyFusion(16, ("agent",), heads=4, mode=mode, residual="zero_init")
     q, mu, b = torch.randn(2, 4, 16), torch.randn(2, 4, 5, 2), torch.rand(2, 4, 5, 2) + 0.1
     q.requires_grad_(True)
-    out = fusion({"agent": (q, mu, b, None)})["agent"]
+    out = fusion("agent", q, mu, b)
     torch.testing.assert_close(out, q)
     out.square().sum().backward()                        # the zeroed last layer still gets a gradient
-    last = fusion.combine.out if mode == "attention" else fusion.combine["out"]
+    last = fusion.combine["agent"].out if mode == "attention" else fusion.combine["agent"][-1]
     assert last.weight.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize("record_weights", [False, True])
 def test_cross_attention_matches_torch_multihead_attention(record_weights):
     torch.manual_seed(0)
-    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4)
-    ours = fusion.combine
-    x, memory = torch.randn(2, 3, 5, 16), torch.randn(2, 3, 7, 16)
-    keep = torch.rand(2, 3, 7) > 0.4
-    keep[..., 0] = True
+    ours, reference = CrossAttention(16, 4), torch.nn.MultiheadAttention(16, 4, batch_first=True)
+    with torch.no_grad():
+        reference.in_proj_weight.copy_(torch.cat([ours.query.weight, ours.key_value.weight]))
+        reference.in_proj_bias.copy_(torch.cat([ours.query.bias, ours.key_value.bias]))
+        reference.out_proj.weight.copy_(ours.out.weight)
+        reference.out_proj.bias.copy_(ours.out.bias)
+    x, memory = torch.randn(3, 5, 16), torch.randn(3, 7, 16)
+    keep = torch.rand(3, 7) > 0.4
+    keep[:, 0] = True
     for mask in (None, keep):
         out, weights = ours(x, memory, mask, record_weights)
-        for i in range(2):
-            expected, expected_weights = _torch_attention(fusion, i)(x[i], memory[i], memory[i], need_weights=True,
-                                                                     key_padding_mask=None if mask is None else ~mask[i])
-            torch.testing.assert_close(out[i], expected, rtol=1e-5, atol=1e-5)
-            if record_weights:
-                torch.testing.assert_close(weights[i], expected_weights, rtol=1e-5, atol=1e-6)
-
-
-def test_branch_linear_is_one_nn_linear_per_branch_from_the_same_random_numbers():
-    torch.manual_seed(0)
-    ours = BranchLinear(2, 16, 24)
-    torch.manual_seed(0)
-    references = [torch.nn.Linear(16, 24) for _ in range(2)]
-    x = torch.randn(2, 3, 4, 16)
-    for i, reference in enumerate(references):
-        assert torch.equal(ours.weight[i], reference.weight.T) and torch.equal(ours.bias[i, 0], reference.bias)
-        torch.testing.assert_close(ours(x)[i], reference(x[i]))
-
-
-@pytest.mark.parametrize("mode", ["attention", "concat"])
-def test_the_fusion_draws_its_weights_as_one_module_per_branch_did(mode):
-    """The encoder, then each branch's layers as nn.Linear, branch by branch: a planner built with
-    a seed starts from the weights it had when each branch was a module of its own."""
-    torch.manual_seed(0)
-    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
-    torch.manual_seed(0)
-    encoder = [torch.nn.Linear(4, 16), torch.nn.Linear(16, 16)]
-    shapes = [(16, 16), (16, 32), (16, 16)] if mode == "attention" else [(32, 16), (16, 16)]
-    per_branch = [[torch.nn.Linear(*shape) for shape in shapes] for _ in range(2)]
-    layers = [fusion.combine.query, fusion.combine.key_value, fusion.combine.out] if mode == "attention" else \
-        [fusion.combine["hidden"], fusion.combine["out"]]
-    assert torch.equal(fusion.vertex_layer.weight, encoder[0].weight) and torch.equal(fusion.element_layer.bias, encoder[1].bias)
-    for i, references in enumerate(per_branch):
-        for ours, reference in zip(layers, references):
-            assert torch.equal(ours.weight[i], reference.weight.T) and torch.equal(ours.bias[i, 0], reference.bias)
-
-
-@pytest.mark.parametrize("mode", ["attention", "concat"])
-def test_a_checkpoint_from_one_module_per_branch_loads_into_the_stacked_weights(mode):
-    torch.manual_seed(0)
-    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
-    with torch.no_grad():
-        fusion.norm_weight.uniform_(0.5, 1.5)
-    old = {k: v for k, v in fusion.state_dict().items() if not k.startswith(("combine.", "norm_"))}
-    names = {"query": "query", "key_value": "key_value", "out": "out"} if mode == "attention" else {"hidden": "0", "out": "2"}
-    for i, branch in enumerate(fusion.branches):    # the layout of per-branch nn.Linear and nn.LayerNorm modules
-        for layer, old_name in names.items():
-            stacked = fusion.combine.get_submodule(layer) if mode == "attention" else fusion.combine[layer]
-            old[f"combine.{branch}.{old_name}.weight"] = stacked.weight[i].T.clone()
-            old[f"combine.{branch}.{old_name}.bias"] = stacked.bias[i, 0].clone()
-        old[f"norm.{branch}.weight"], old[f"norm.{branch}.bias"] = fusion.norm_weight[i].clone(), fusion.norm_bias[i].clone()
-    loaded = UncertaintyFusion(16, ("map", "agent"), heads=4, mode=mode)
-    loaded.load_state_dict(old)
-    for k, v in fusion.state_dict().items():
-        assert torch.equal(loaded.state_dict()[k], v), k
+        expected, expected_weights = reference(x, memory, memory, need_weights=True,
+                                               key_padding_mask=None if mask is None else ~mask)
+        torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+        if record_weights:
+            torch.testing.assert_close(weights, expected_weights, rtol=1e-5, atol=1e-6)
 
 
 def test_box_vertices_match_geometry():
@@ -301,9 +224,9 @@ def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
     seen = {}
     original = model.planner.fusion.forward
 
-    def spy(inputs):
-        seen.update({branch: b for branch, (q, mu, b, keep) in inputs.items()})
-        return original(inputs)
+    def spy(branch, q, mu, b, keep=None):
+        seen[branch] = b
+        return original(branch, q, mu, b, keep)
     monkeypatch.setattr(model.planner.fusion, "forward", spy)
     with torch.no_grad():
         out = model(batch)
@@ -324,8 +247,8 @@ def test_fusion_ignores_elements_outside_the_keep_mask_and_survives_an_empty_bra
     keep = torch.tensor([[True, True, False, False], [False] * 4])
     changed = b.clone()
     changed[~keep] = 7.0                                  # what is not kept must not matter
-    out = fusion({"agent": (q, mu, b, keep)})["agent"]
-    torch.testing.assert_close(out, fusion({"agent": (q, mu, changed, keep)})["agent"])
+    out = fusion("agent", q, mu, b, keep)
+    torch.testing.assert_close(out, fusion("agent", q, mu, changed, keep))
     assert torch.isfinite(out).all()                       # the second scene has no key but the null one
 
 
