@@ -11,9 +11,9 @@ from uniuncer_mini.evaluation import tables
 
 def test_the_caption_names_the_rows_with_fewer_seeds(tmp_path):
     make_sweep(tmp_path, {"baseline": [1.0, 1.2], "d_uncer": [0.8]})
-    md = tables.compile_tables(tmp_path)["tab4"]["markdown"]
-    assert "over 2 seeds (0, 1); d_uncer: 0 only, 50 test scenes" in md
-    assert tables.compile_tables(tmp_path)["tab4"]["numeric"].loc["+D-Uncer", "n_seeds"] == 1
+    tab4 = tables.compile_tables(tmp_path)["tab4"]
+    assert "over 2 seeds (0, 1); d_uncer: 0 only, 50 test scenes" in tab4["markdown"]
+    assert tab4["numeric"].loc["+D-Uncer", "n_seeds"] == 1
 
 
 def test_means_sd_and_bold(tmp_path):
