@@ -1,6 +1,6 @@
 """Does an element's b reach its own token? The fusion's attention weight on each query's own
 element, against the null key and the uniform share, in a finished run with the fusion module
-(best.pt; planners averaged over an ensemble's members, test scenes 0..N):
+(best.pt; an ensemble's members pooled, test scenes 0..N):
 
     python results/reference/probes/fusion_own_weight.py RUN [N]
 
@@ -9,7 +9,6 @@ Per branch: the mean weight on the own element's key, on the null key, and the u
 """
 import sys
 
-import numpy as np
 import torch
 
 from uniuncer_mini.experiment.run import load_model, test_split
