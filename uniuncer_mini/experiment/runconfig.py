@@ -76,6 +76,8 @@ class RunConfig:
     fusion_residual: str = "norm"             # "norm": LayerNorm(Q + fused), as mmcv's blocks; "zero_init": Q + fused,
                                               # the fused part zero-initialised, so the module starts as the identity
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
+    token_scale: bool = False                 # a probe of the instrument rows: each token's MLP reads its vertices'
+                                              # true log b beside their positions (b with no fusion module)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -222,6 +224,9 @@ def validate(cfg: RunConfig) -> None:
             _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) fuses the world's true b already")
         if cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
+    if cfg.token_scale and (cfg.perception != "sensor" or cfg.planner != "sparsedrive"):
+        _fail("token_scale", "reads the world's true b into the tokens of an instrument row: it needs perception "
+                             "'sensor' and planner 'sparsedrive'")
     if cfg.planner_reads != "all":
         if cfg.planner != "sparsedrive" or cfg.perception != "learned":
             _fail("planner_reads", "chooses what the learned model's planner reads; it needs planner 'sparsedrive' "

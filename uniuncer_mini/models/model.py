@@ -65,6 +65,7 @@ class ModelConfig:
     gate_bias: float = 0.0             # initial bias of the gate projection (official code: 1.0)
     uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element;
                                            # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
+    token_scale: bool = False          # instrument probe: b enters each token's MLP beside its vertices, no fusion module
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
@@ -118,7 +119,7 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
                                 status_history=cfg.diffusion_status == "history",
                                 bev_geometry=(BEV_CENTRE, BEV_HALF) if bev else None)
     members = [Planner(anchors, cfg.d_model, cfg.heads, cfg.planner_layers, branches, fusion,
-                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal)
+                       cfg.gate_target if cfg.uncer_gate else None, cfg.gate_bias, temporal, cfg.token_scale)
                for _ in range(cfg.planner_ensemble)]
     return members[0] if len(members) == 1 else PlannerEnsemble(members)
 
@@ -357,7 +358,7 @@ class InstrumentPlanner(PlanningModel):
         self.planner = make_planner(cfg, anchors, temporal=False)
 
     def planner_inputs(self, batch: dict) -> dict:
-        perception = dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer)
+        perception = dataset_perception(batch, self.cfg.perception, self.cfg.s_uncer or self.cfg.d_uncer or self.cfg.token_scale)
         if self.cfg.uncertainty_source == "constant":  # the fusion module as it is, with nothing to learn from b
             perception.update({k: torch.full_like(perception[k], CONTROL_SCALE) for k in ("map_b", "agent_b")})
         return {"perception": perception, "ego_status": batch["ego_status"]}

@@ -72,11 +72,15 @@ class TokenPlanner(nn.Module):
     """What every perception-based planner shares: one token per map and agent element, fused
     with its b where the planner has the fusion module, and an always-attendable empty token."""
 
-    def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_options: dict | None):
-        """fusion_options: UncertaintyFusion's fusion_input, mode and residual (its defaults where absent)."""
+    def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_options: dict | None,
+                 token_scale: bool = False):
+        """fusion_options: UncertaintyFusion's fusion_input, mode and residual (its defaults where absent);
+        token_scale (a probe): each token's MLP also reads its vertices' log b, beside their positions."""
         super().__init__()
-        self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
-        self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
+        self.token_scale = token_scale
+        per_vertex = 4 if token_scale else 2
+        self.map_token = mlp(N_MAP_POINTS * per_vertex + MAP_CLASSES + 1, d)
+        self.agent_token = mlp(N_BOX_VERTICES * per_vertex + AGENT_CLASSES + 1 + 2, d)
         self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
         self.fusion = UncertaintyFusion(d, fusion_branches, heads, **(fusion_options or {})) if fusion_branches else None
 
@@ -85,6 +89,9 @@ class TokenPlanner(nn.Module):
         map_in = torch.cat([p["map_points"].flatten(-2) / POSITION_UNIT, p["map_prob"]], -1)
         agent_in = torch.cat([p["agent_vertices"].flatten(-2) / POSITION_UNIT, p["agent_prob"],
                               p["agent_velocity"] / VELOCITY_UNIT], -1)
+        if self.token_scale:
+            map_in = torch.cat([map_in, torch.log(p["map_b"].clamp_min(1e-6)).flatten(-2)], -1)
+            agent_in = torch.cat([agent_in, torch.log(p["agent_b"].clamp_min(1e-6)).flatten(-2)], -1)
         map_t, agent_t = self.map_token(map_in.detach()), self.agent_token(agent_in.detach())
         if "map_query" in p:
             map_t, agent_t = map_t + p["map_query"], agent_t + p["agent_query"]
@@ -101,12 +108,13 @@ class TokenPlanner(nn.Module):
 class Planner(TokenPlanner):
     def __init__(self, anchors: torch.Tensor, d: int = 64, heads: int = 4, layers: int = 3,
                  fusion_branches: tuple[str, ...] = (), fusion_options: dict | None = None,
-                 gate_target: str | None = None, gate_bias: float = 0.0, temporal: bool = True):
+                 gate_target: str | None = None, gate_bias: float = 0.0, temporal: bool = True,
+                 token_scale: bool = False):
         """anchors: (3 commands, K, T, 2) k-means of how training experts depart from constant
         velocity (train.planning_anchors; T waypoints at 2 Hz: the plans' horizon); fusion_branches: "map", "agent" (s_uncer, d_uncer);
         fusion_options: TokenPlanner's; gate_target: None (no gate), "temporal" or "ego"; temporal:
-        the planner gets temporal features."""
-        super().__init__(d, heads, fusion_branches, fusion_options)
+        the planner gets temporal features; token_scale: TokenPlanner's."""
+        super().__init__(d, heads, fusion_branches, fusion_options, token_scale)
         self.gate = UncertaintyGate(d, N_HIST, gate_target, STATUS_FEATURES, gate_bias) if gate_target else None
         self.time_embedding = nn.Parameter(torch.randn(N_HIST, d) * 0.02) if temporal else None
         self.ego_query = nn.Parameter(torch.randn(1, d) * 0.02)
