@@ -136,6 +136,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"fusion_residual": "skip"}, "fusion_residual"),
     ({"uncertainty_source": "constant", "s_uncer": True}, "uncertainty_source"),
     ({"uncertainty_source": "constant", "perception": "sensor"}, "uncertainty_source"),
+    ({"token_scale": True}, "token_scale"),
+    ({"token_scale": True, "perception": "ground_truth"}, "token_scale"),
     ({"planner_ensemble": 0}, "planner_ensemble"),
     ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),
     ({"planner": "diffusiondrive", "s_uncer": True}, "s_uncer"),
