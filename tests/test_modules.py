@@ -160,7 +160,24 @@ def test_concat_fusion_is_each_query_with_its_own_element_by_hand():
     assert ((attention("map", q, mu, other) - attention("map", q, mu, b)).abs().amax(-1) > 1e-6).all()
 
 
-@pytest.mark.parametrize("mode", ["attention", "concat"])
+def test_film_fusion_scales_and_shifts_each_query_by_its_own_feature_by_hand():
+    """FiLM (ours): LayerNorm(q + q * gamma + beta), (gamma, beta) an MLP of the element's own E^u;
+    another element's b leaves a query untouched."""
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("agent",), heads=4, mode="film")
+    q, mu, b = torch.randn(2, 6, 16), torch.randn(2, 6, 5, 2) * 10, torch.rand(2, 6, 5, 2) + 0.1
+    enc = fusion.element_layer(torch.relu(fusion.vertex_layer(torch.cat([mu / 10, b.log()], -1))).amax(-2))
+    first, _, second = fusion.combine["agent"]
+    gamma, beta = second(torch.relu(first(enc)))[..., :16], second(torch.relu(first(enc)))[..., 16:]
+    by_hand = F.layer_norm(q + q * gamma + beta, (16,), fusion.norm["agent"].weight, fusion.norm["agent"].bias)
+    torch.testing.assert_close(fusion("agent", q, mu, b), by_hand)
+    other = b.clone()
+    other[:, 2] *= 5
+    changed = (fusion("agent", q, mu, other) - fusion("agent", q, mu, b)).abs().amax(-1) > 1e-6
+    assert changed[:, 2].all() and not changed[:, [0, 1, 3, 4, 5]].any()
+
+
+@pytest.mark.parametrize("mode", ["attention", "concat", "film"])
 def test_a_zero_initialised_fusion_starts_as_the_identity_and_learns(mode):
     torch.manual_seed(0)
     fusion = UncertaintyFusion(16, ("agent",), heads=4, mode=mode, residual="zero_init")

@@ -72,7 +72,8 @@ class RunConfig:
                                               # shows (ours: models.evidence)
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
     fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
-                                              # "concat": each query + its own element's feature -> MLP (code)
+                                              # "concat": each query + its own element's feature -> MLP (code);
+                                              # "film": each query scaled and shifted by an MLP of its own feature (ours)
     fusion_residual: str = "norm"             # "norm": LayerNorm(Q + fused), as mmcv's blocks; "zero_init": Q + fused,
                                               # the fused part zero-initialised, so the module starts as the identity
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)

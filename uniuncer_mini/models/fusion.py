@@ -14,6 +14,10 @@ mode="concat" is the official code's variant: each query is concatenated with it
 uncertainty feature and passed through an MLP (residual and normalised as above), so an element's
 b reaches its own token directly instead of through attention over the whole branch.
 
+mode="film" (ours) conditions each query on its own element's feature multiplicatively (FiLM:
+Q * gamma + beta, gamma and beta an MLP of the feature), so a token can be turned down as its b
+grows, which an additive update cannot do in one step.
+
 residual="zero_init" (ours) returns Q + fused with no normalisation, the fused part's last layer
 initialised to zero: the module starts as the identity, so a planner with it starts where the
 planner without it does, and b can only add what training finds in it.
@@ -25,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 FUSION_INPUTS = ("vertices", "scale")
-FUSION_MODES = ("attention", "concat")
+FUSION_MODES = ("attention", "concat", "film")
 FUSION_RESIDUALS = ("norm", "zero_init")
 POSITION_UNIT = 10.0  # metres; positions enter the encoder as mu / 10, scales as log b
 
@@ -47,9 +51,11 @@ class UncertaintyFusion(nn.Module):
         self.vertex_layer = nn.Linear(per_vertex, d)
         self.element_layer = nn.Linear(d, d)
         self.branches = branches
-        # per branch: cross-attention over the branch's features (paper) or an MLP of [query, own feature] (code)
+        # per branch: cross-attention over the branch's features (paper), an MLP of [query, own feature]
+        # (code), or an MLP of the own feature to FiLM's (gamma, beta) (ours)
         self.combine = nn.ModuleDict({name: CrossAttention(d, heads) if mode == "attention" else
-                                      nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, d)) for name in branches})
+                                      nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, d)) if mode == "concat" else
+                                      nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, 2 * d)) for name in branches})
         self.norm = nn.ModuleDict({name: nn.LayerNorm(d) if residual == "norm" else nn.Identity() for name in branches})
         if residual == "zero_init":
             for combine in self.combine.values():
@@ -75,6 +81,9 @@ class UncertaintyFusion(nn.Module):
         features = self.encode(mu, b)
         if self.mode == "concat":  # padded elements get a feature too; the planner masks them anyway
             return self.norm[branch](queries + self.combine[branch](torch.cat([queries, features], -1)))
+        if self.mode == "film":
+            gamma, beta = self.combine[branch](features).chunk(2, -1)
+            return self.norm[branch](queries + queries * gamma + beta)
         features = torch.cat([features.new_zeros(len(features), 1, features.shape[-1]), features], 1)
         keep = torch.ones(features.shape[:2], dtype=torch.bool, device=features.device) if keep is None else F.pad(keep, (1, 0), value=True)
         fused, weights = self.combine[branch](queries, features, keep, self.record_weights)

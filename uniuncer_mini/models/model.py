@@ -60,7 +60,7 @@ class ModelConfig:
     map_refine: bool = False           # each map vertex moved by what the raster around it shows (ours)
     dynamic_vertices: str = "corners_centre"  # "corners_centre" (paper) or "centre" (official code)
     fusion_input: str = "vertices"     # "vertices": mu and b (paper); "scale": b only (official code)
-    fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code)
+    fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code); "film" (ours)
     fusion_residual: str = "norm"      # "norm": LayerNorm(Q + fused) (mmcv); "zero_init": Q + fused, starting at Q (ours)
     gate_bias: float = 0.0             # initial bias of the gate projection (official code: 1.0)
     uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element;
