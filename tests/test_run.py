@@ -6,6 +6,7 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from ablations.__main__ import main as ablations_main
 from uniuncer_mini.experiment import run
@@ -137,6 +138,9 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"uncertainty_source": "constant", "s_uncer": True}, "uncertainty_source"),
     ({"uncertainty_source": "constant", "perception": "sensor"}, "uncertainty_source"),
     ({"token_scale": True}, "token_scale"),
+    ({"fusion_delay": 2, "perception": "sensor", "d_uncer": True}, "fusion_delay"),
+    ({"fusion_delay": 9, "perception": "sensor", "d_uncer": True, "fusion_residual": "zero_init", "planner_epochs": 9}, "fusion_delay"),
+    ({"fusion_delay": -1}, "fusion_delay"),
     ({"token_scale": True, "perception": "ground_truth"}, "token_scale"),
     ({"planner_ensemble": 0}, "planner_ensemble"),
     ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),
@@ -176,3 +180,36 @@ def test_non_finite_loss_stops_and_writes_no_metrics(tmp_path, monkeypatch):
     with pytest.raises(NonFiniteLoss, match=r"step 1: loss term 'plan_cls'"):
         run.run_experiment(RunConfig(preset="smoke", out=str(out)), progress=False)
     assert (out / "config.json").exists() and not (out / "metrics.json").exists()
+
+
+def test_a_delayed_fusion_stays_the_identity_until_its_epoch_then_learns(tmp_path, monkeypatch):
+    """fusion_delay 1 with 2 planner epochs: after the first stage and the first planner epoch the
+    fusion's parameters are still their initial values (the zeroed last layer: the identity);
+    after the second they have moved. The rest of the planner trains throughout."""
+    from uniuncer_mini.experiment import train as train_module
+    from uniuncer_mini.models.fusion import UncertaintyFusion
+    snapshots, end_epoch = [], train_module._end_epoch
+
+    def record(model, *args):
+        fusion = [m for m in model.modules() if isinstance(m, UncertaintyFusion)]
+        snapshots.append(([p.detach().clone() for f in fusion for p in f.parameters()],
+                          model.planner.ego_query.detach().clone()))
+        return end_epoch(model, *args)
+    monkeypatch.setattr(train_module, "_end_epoch", record)
+    initial = {}
+    build_model = run.build_model
+
+    def build_and_keep(*args, **kwargs):
+        model = build_model(*args, **kwargs)
+        initial["fusion"] = [p.detach().clone() for p in model.planner.fusion.parameters()]
+        initial["ego_query"] = model.planner.ego_query.detach().clone()
+        return model
+    monkeypatch.setattr(run, "build_model", build_and_keep)
+    cfg = RunConfig(preset="smoke", perception="sensor", d_uncer=True, fusion_mode="concat", fusion_residual="zero_init",
+                    epochs=1, planner_epochs=2, fusion_delay=1)
+    run.run_experiment(cfg, progress=False)
+    assert len(snapshots) == 3                      # the first stage's epoch, then two planner epochs
+    for fusion, ego_query in snapshots[:2]:
+        assert all(torch.equal(a, b) for a, b in zip(fusion, initial["fusion"]))
+        assert not torch.equal(ego_query, initial["ego_query"])
+    assert not all(torch.equal(a, b) for a, b in zip(snapshots[2][0], initial["fusion"]))

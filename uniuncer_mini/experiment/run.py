@@ -125,7 +125,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"])
+                        data["planner"], cfg.fusion_delay)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
@@ -194,7 +194,7 @@ def _parser() -> argparse.ArgumentParser:
                  "planner", "perception", "planner_reads", "diffusion_status", "device"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
-    for name in ("data_seed", "threads", "modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
+    for name in ("data_seed", "threads", "modes", "planner_ensemble", "fusion_delay", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
                  "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)
     p.add_argument("--lr", type=float)

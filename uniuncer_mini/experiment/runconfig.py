@@ -76,6 +76,8 @@ class RunConfig:
                                               # "film": each query scaled and shifted by an MLP of its own feature (ours)
     fusion_residual: str = "norm"             # "norm": LayerNorm(Q + fused), as mmcv's blocks; "zero_init": Q + fused,
                                               # the fused part zero-initialised, so the module starts as the identity
+    fusion_delay: int = 0                     # planner epochs the fusion module waits, frozen at the identity
+                                              # (needs fusion_residual "zero_init"; frozen in the first stage too)
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     token_scale: bool = False                 # a probe of the instrument rows: each token's MLP reads its vertices'
                                               # true log b beside their positions (b with no fusion module)
@@ -225,6 +227,14 @@ def validate(cfg: RunConfig) -> None:
             _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) fuses the world's true b already")
         if cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
+    if cfg.fusion_delay < 0:
+        _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
+    if cfg.fusion_delay:
+        if not (cfg.s_uncer or cfg.d_uncer) or cfg.fusion_residual != "zero_init":
+            _fail("fusion_delay", "holds the fusion module at the identity: it needs s_uncer or d_uncer and "
+                                  "fusion_residual 'zero_init'")
+        if cfg.fusion_delay >= cfg.resolved("planner_epochs"):
+            _fail("fusion_delay", f"must be under planner_epochs ({cfg.resolved('planner_epochs')}), got {cfg.fusion_delay}")
     if cfg.token_scale and (cfg.perception != "sensor" or cfg.planner != "sparsedrive"):
         _fail("token_scale", "reads the world's true b into the tokens of an instrument row: it needs perception "
                              "'sensor' and planner 'sparsedrive'")

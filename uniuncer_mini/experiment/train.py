@@ -14,6 +14,7 @@ from tqdm.auto import tqdm
 from ..evaluation.metrics import per_scene_planning, planning_metrics
 from ..files import atomic_write
 from ..models.baselines import constant_velocity
+from ..models.fusion import UncertaintyFusion
 from ..models.interface import predict_plans, to_batch
 from ..models.losses import check_finite
 from ..world.observe import COMMANDS
@@ -81,12 +82,14 @@ def _index(inputs, index):
 
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
-          device: str = "cpu", progress: bool = True, planner_data: dict | None = None) -> dict:
+          device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0) -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
     planning on what it perceives; a frozen perception costs one forward pass per scene, so the
-    planner can see more scenes). Returns the history (one dict per epoch) and loads the best
+    planner can see more scenes). With fusion_delay > 0 the fusion modules stay frozen through the
+    first stage and the first fusion_delay planner epochs (with residual "zero_init": the
+    identity), so b is added to a planner that has learned without it. Returns the history (one dict per epoch) and loads the best
     weights (lowest validation L2, over both stages) back."""
     planner_data = train_data if planner_data is None else planner_data
     bs = schedule["batch_size"]
@@ -96,6 +99,8 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
     bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
 
+    fusion = [p for m in model.modules() if isinstance(m, UncertaintyFusion) for p in m.parameters()]
+
     def run_stage(stage: int, n_epochs: int, n: int, parameters, step_loss):
         if not n_epochs:
             return
@@ -103,7 +108,9 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
         optimiser = torch.optim.AdamW(parameters, lr=schedule["lr"], weight_decay=1e-2)
         scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
                                                         total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
-        for _ in range(n_epochs):
+        for epoch in range(n_epochs):
+            for p in fusion:  # frozen parameters get no gradient, so AdamW leaves them as they are
+                p.requires_grad_(fusion_delay == 0 or (stage == 2 and epoch >= fusion_delay))
             model.train()
             sums, t0 = {}, time.perf_counter()
             for index in torch.randperm(n, generator=order).split(bs):

@@ -1,0 +1,31 @@
+"""What a trained planner that reads the true b does with it: its test metrics with the b it was
+trained on, with every vertex's b replaced by the branch's typical b (the geometric mean over
+real elements: no information), and with b shuffled between test scenes (the same spread, no
+information). A planner that uses b loses when b is taken away; one whose b pathway is noise does not.
+
+    python results/reference/probes/scale_ablate.py RUN [RUN ...]    # runs with token_scale, s_uncer or d_uncer
+"""
+import sys
+import numpy as np
+import torch
+from pathlib import Path
+from uniuncer_mini.experiment.run import load_model, test_split
+from uniuncer_mini.evaluation.evaluate import evaluate
+torch.set_num_threads(1)
+test = None
+for run in map(Path, sys.argv[1:]):
+    cfg, model = load_model(run, "best.pt")
+    if test is None:
+        test = test_split(cfg, progress=False)
+    variants = {"true b": test}
+    typical, shuffled = dict(test), dict(test)
+    order = np.random.default_rng(0).permutation(len(test["map_scale"]))
+    for key, cls in (("map_scale", "map_class"), ("agent_scale", "agent_class")):
+        real = test[cls] >= 0
+        typical[key] = np.where(real[..., None, None], np.exp(np.log(test[key][real]).mean()), test[key]).astype(test[key].dtype)
+        # another scene's b, slot by slot, kept only where this scene has an element (padding keeps b = 0)
+        shuffled[key] = np.where(real[..., None, None], np.maximum(test[key][order], test[key][real].min()), test[key]).astype(test[key].dtype)
+    variants.update({"typical b": typical, "shuffled b": shuffled})
+    for name, data in variants.items():
+        m, _ = evaluate(model, data, speed=False)
+        print(f"{run.name}: {name}: L2 {m['l2_avg']:.3f}, col {m['col_avg']:.3f}", flush=True)
