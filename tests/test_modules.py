@@ -323,28 +323,37 @@ def test_the_constant_control_fuses_the_same_b_everywhere_and_ignores_the_true_o
         torch.testing.assert_close(model(batch)["trajectories"], model(rescaled)["trajectories"])
 
 
-def test_token_scale_tokens_read_each_vertex_log_b_by_hand(scenes):
-    """With token_scale each token's MLP reads [its vertices / 10, class probabilities, (velocity),
-    log b of its vertices], built here by hand; the plan then follows b, which a sensor planner
-    without it never reads."""
+def test_token_scale_starts_as_the_planner_without_b_and_then_reads_each_vertex_log_b_by_hand(scenes):
+    """token_scale: each token's MLP gets W_b log b added to its first layer, W_b zero at the start:
+    with the weights of a planner without b it plans exactly what that planner plans; with W_b
+    drawn, its tokens are last(relu(first([vertices / 10, class probabilities, (velocity)]) + W_b
+    log b)), built here by hand, and the plan follows b."""
+    anchors = planning_anchors(scenes, 6, 0)
     torch.manual_seed(0)
-    model = InstrumentPlanner(ModelConfig(perception="sensor", token_scale=True), planning_anchors(scenes, 6, 0)).eval()
+    blind = InstrumentPlanner(ModelConfig(perception="sensor"), anchors).eval()
+    model = InstrumentPlanner(ModelConfig(perception="sensor", token_scale=True), anchors).eval()
+    missing, unexpected = model.load_state_dict(blind.state_dict(), strict=False)
+    assert not unexpected and all(".scale_input." in k for k in missing)
     batch = to_batch(scenes, slice(0, 3))
-    p = model.planner_inputs(batch)["perception"]
-    planner = model.planner
-    map_in = torch.cat([batch["map_noisy"].flatten(-2) / 10, p["map_prob"], batch["map_scale"].log().flatten(-2)], -1)
-    agent_in = torch.cat([batch["agent_noisy"].flatten(-2) / 10, p["agent_prob"], batch["agent_velocity_measured"] / VELOCITY_UNIT,
-                          batch["agent_scale"].log().flatten(-2)], -1)
+    rescaled = dict(batch, map_scale=batch["map_scale"] * 4, agent_scale=batch["agent_scale"] * 4)
     with torch.no_grad():
-        map_t, _, agent_t, _ = planner.tokens(p)
-        real_map, real_agent = batch["map_class"] >= 0, batch["agent_class"] >= 0  # padding (b = 0) is masked out
-        torch.testing.assert_close(map_t[real_map], planner.map_token(map_in[real_map]))
-        torch.testing.assert_close(agent_t[real_agent], planner.agent_token(agent_in[real_agent]))
-        rescaled = dict(batch, map_scale=batch["map_scale"] * 4, agent_scale=batch["agent_scale"] * 4)
-        assert not torch.allclose(model(batch)["trajectories"], model(rescaled)["trajectories"])
-        torch.manual_seed(0)
-        blind = InstrumentPlanner(ModelConfig(perception="sensor"), planning_anchors(scenes, 6, 0)).eval()
+        torch.testing.assert_close(model(batch)["trajectories"], blind(batch)["trajectories"])
         torch.testing.assert_close(blind(batch)["trajectories"], blind(rescaled)["trajectories"])
+        for scale_input in model.planner.scale_input.values():
+            scale_input.linear.weight.normal_(0, 0.3)
+        p = model.planner_inputs(batch)["perception"]
+        planner = model.planner
+        real_map, real_agent = batch["map_class"] >= 0, batch["agent_class"] >= 0  # padding (b = 0) is masked out
+        map_in = torch.cat([batch["map_noisy"].flatten(-2) / 10, p["map_prob"]], -1)[real_map]
+        agent_in = torch.cat([batch["agent_noisy"].flatten(-2) / 10, p["agent_prob"],
+                              batch["agent_velocity_measured"] / VELOCITY_UNIT], -1)[real_agent]
+        map_b, agent_b = batch["map_scale"].log().flatten(-2)[real_map], batch["agent_scale"].log().flatten(-2)[real_agent]
+        map_t, _, agent_t, _ = planner.tokens(p)
+        for tokens, mlp, x, log_b, branch in ((map_t[real_map], planner.map_token, map_in, map_b, "map"),
+                                              (agent_t[real_agent], planner.agent_token, agent_in, agent_b, "agent")):
+            by_hand = mlp[2](torch.relu(mlp[0](x) + log_b @ planner.scale_input[branch].linear.weight.T))
+            torch.testing.assert_close(tokens, by_hand)
+        assert not torch.allclose(model(batch)["trajectories"], model(rescaled)["trajectories"])
 
 
 def test_the_planner_ignores_padding_slots(scenes):

@@ -182,34 +182,36 @@ def test_non_finite_loss_stops_and_writes_no_metrics(tmp_path, monkeypatch):
     assert (out / "config.json").exists() and not (out / "metrics.json").exists()
 
 
-def test_a_delayed_fusion_stays_the_identity_until_its_epoch_then_learns(tmp_path, monkeypatch):
+@pytest.mark.parametrize("way_in", [dict(d_uncer=True, fusion_mode="concat", fusion_residual="zero_init"),
+                                    dict(token_scale=True)])
+def test_the_way_in_for_b_stays_the_identity_until_its_delay_then_learns(way_in, monkeypatch):
     """fusion_delay 1 with 2 planner epochs: after the first stage and the first planner epoch the
-    fusion's parameters are still their initial values (the zeroed last layer: the identity);
-    after the second they have moved. The rest of the planner trains throughout."""
+    b pathway's parameters (the fusion module, or token_scale's ScaleInput) are still their
+    initial values (the identity: a zeroed last layer, or zero weights on log b); after the second
+    they have moved. The rest of the planner trains throughout."""
     from uniuncer_mini.experiment import train as train_module
     from uniuncer_mini.models.fusion import UncertaintyFusion
-    snapshots, end_epoch = [], train_module._end_epoch
+    from uniuncer_mini.models.planner import ScaleInput
+
+    def b_pathway(model):
+        return [p.detach().clone() for m in model.modules() if isinstance(m, (UncertaintyFusion, ScaleInput))
+                for p in m.parameters()]
+    snapshots, end_epoch, build_model, initial = [], train_module._end_epoch, run.build_model, {}
 
     def record(model, *args):
-        fusion = [m for m in model.modules() if isinstance(m, UncertaintyFusion)]
-        snapshots.append(([p.detach().clone() for f in fusion for p in f.parameters()],
-                          model.planner.ego_query.detach().clone()))
+        snapshots.append((b_pathway(model), model.planner.ego_query.detach().clone()))
         return end_epoch(model, *args)
-    monkeypatch.setattr(train_module, "_end_epoch", record)
-    initial = {}
-    build_model = run.build_model
 
     def build_and_keep(*args, **kwargs):
         model = build_model(*args, **kwargs)
-        initial["fusion"] = [p.detach().clone() for p in model.planner.fusion.parameters()]
-        initial["ego_query"] = model.planner.ego_query.detach().clone()
+        initial.update(b=b_pathway(model), ego_query=model.planner.ego_query.detach().clone())
         return model
+    monkeypatch.setattr(train_module, "_end_epoch", record)
     monkeypatch.setattr(run, "build_model", build_and_keep)
-    cfg = RunConfig(preset="smoke", perception="sensor", d_uncer=True, fusion_mode="concat", fusion_residual="zero_init",
-                    epochs=1, planner_epochs=2, fusion_delay=1)
-    run.run_experiment(cfg, progress=False)
-    assert len(snapshots) == 3                      # the first stage's epoch, then two planner epochs
-    for fusion, ego_query in snapshots[:2]:
-        assert all(torch.equal(a, b) for a, b in zip(fusion, initial["fusion"]))
+    run.run_experiment(RunConfig(preset="smoke", perception="sensor", epochs=1, planner_epochs=2, fusion_delay=1, **way_in),
+                       progress=False)
+    assert len(snapshots) == 3 and initial["b"]     # the first stage's epoch, then two planner epochs
+    for b, ego_query in snapshots[:2]:
+        assert all(torch.equal(x, y) for x, y in zip(b, initial["b"]))
         assert not torch.equal(ego_query, initial["ego_query"])
-    assert not all(torch.equal(a, b) for a, b in zip(snapshots[2][0], initial["fusion"]))
+    assert not all(torch.equal(x, y) for x, y in zip(snapshots[2][0], initial["b"]))

@@ -76,11 +76,13 @@ class RunConfig:
                                               # "film": each query scaled and shifted by an MLP of its own feature (ours)
     fusion_residual: str = "norm"             # "norm": LayerNorm(Q + fused), as mmcv's blocks; "zero_init": Q + fused,
                                               # the fused part zero-initialised, so the module starts as the identity
-    fusion_delay: int = 0                     # planner epochs the fusion module waits, frozen at the identity
-                                              # (needs fusion_residual "zero_init"; frozen in the first stage too)
+    fusion_delay: int = 0                     # planner epochs the way in for b (fusion module, token_scale) waits,
+                                              # frozen at the identity (a fusion needs fusion_residual "zero_init");
+                                              # frozen in the first stage too
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     token_scale: bool = False                 # a probe of the instrument rows: each token's MLP reads its vertices'
-                                              # true log b beside their positions (b with no fusion module)
+                                              # true log b beside their positions (b with no fusion module),
+                                              # through weights that start at zero
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -230,9 +232,9 @@ def validate(cfg: RunConfig) -> None:
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:
-        if not (cfg.s_uncer or cfg.d_uncer) or cfg.fusion_residual != "zero_init":
-            _fail("fusion_delay", "holds the fusion module at the identity: it needs s_uncer or d_uncer and "
-                                  "fusion_residual 'zero_init'")
+        if not (cfg.token_scale or ((cfg.s_uncer or cfg.d_uncer) and cfg.fusion_residual == "zero_init")):
+            _fail("fusion_delay", "holds the way in for b at the identity: it needs token_scale, or s_uncer or d_uncer "
+                                  "with fusion_residual 'zero_init'")
         if cfg.fusion_delay >= cfg.resolved("planner_epochs"):
             _fail("fusion_delay", f"must be under planner_epochs ({cfg.resolved('planner_epochs')}), got {cfg.fusion_delay}")
     if cfg.token_scale and (cfg.perception != "sensor" or cfg.planner != "sparsedrive"):

@@ -15,6 +15,7 @@ from ..evaluation.metrics import per_scene_planning, planning_metrics
 from ..files import atomic_write
 from ..models.baselines import constant_velocity
 from ..models.fusion import UncertaintyFusion
+from ..models.planner import ScaleInput
 from ..models.interface import predict_plans, to_batch
 from ..models.losses import check_finite
 from ..world.observe import COMMANDS
@@ -87,9 +88,10 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
     planning on what it perceives; a frozen perception costs one forward pass per scene, so the
-    planner can see more scenes). With fusion_delay > 0 the fusion modules stay frozen through the
-    first stage and the first fusion_delay planner epochs (with residual "zero_init": the
-    identity), so b is added to a planner that has learned without it. Returns the history (one dict per epoch) and loads the best
+    planner can see more scenes). With fusion_delay > 0 the ways in for b (fusion modules,
+    token_scale's ScaleInput) stay frozen through the first stage and the first fusion_delay
+    planner epochs (a fusion with residual "zero_init" and ScaleInput start as the identity), so b
+    is added to a planner that has learned without it. Returns the history (one dict per epoch) and loads the best
     weights (lowest validation L2, over both stages) back."""
     planner_data = train_data if planner_data is None else planner_data
     bs = schedule["batch_size"]
@@ -99,7 +101,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
     bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
 
-    fusion = [p for m in model.modules() if isinstance(m, UncertaintyFusion) for p in m.parameters()]
+    fusion = [p for m in model.modules() if isinstance(m, (UncertaintyFusion, ScaleInput)) for p in m.parameters()]
 
     def run_stage(stage: int, n_epochs: int, n: int, parameters, step_loss):
         if not n_epochs:

@@ -68,6 +68,21 @@ def dataset_perception(batch: dict, source: str, with_scale: bool = False) -> di
     return out
 
 
+class ScaleInput(nn.Module):
+    """token_scale's way in for b (a probe, no fusion module): the log b of an element's vertices
+    through a linear map, added to the first layer of the element's token MLP. The map starts at
+    zero, so the planner starts as the one without b."""
+
+    def __init__(self, n_vertices: int, d: int):
+        super().__init__()
+        self.linear = nn.Linear(n_vertices * 2, d, bias=False)
+        nn.init.zeros_(self.linear.weight)
+
+    def forward(self, token_mlp: nn.Sequential, x: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        first, activation, last = token_mlp
+        return last(activation(first(x) + self.linear(torch.log(b.clamp_min(1e-6)).flatten(-2))))
+
+
 class TokenPlanner(nn.Module):
     """What every perception-based planner shares: one token per map and agent element, fused
     with its b where the planner has the fusion module, and an always-attendable empty token."""
@@ -75,12 +90,11 @@ class TokenPlanner(nn.Module):
     def __init__(self, d: int, heads: int, fusion_branches: tuple[str, ...], fusion_options: dict | None,
                  token_scale: bool = False):
         """fusion_options: UncertaintyFusion's fusion_input, mode and residual (its defaults where absent);
-        token_scale (a probe): each token's MLP also reads its vertices' log b, beside their positions."""
+        token_scale (a probe): each token's MLP also reads its vertices' log b (ScaleInput)."""
         super().__init__()
-        self.token_scale = token_scale
-        per_vertex = 4 if token_scale else 2
-        self.map_token = mlp(N_MAP_POINTS * per_vertex + MAP_CLASSES + 1, d)
-        self.agent_token = mlp(N_BOX_VERTICES * per_vertex + AGENT_CLASSES + 1 + 2, d)
+        self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
+        self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
+        self.scale_input = nn.ModuleDict({"map": ScaleInput(N_MAP_POINTS, d), "agent": ScaleInput(N_BOX_VERTICES, d)}) if token_scale else None
         self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
         self.fusion = UncertaintyFusion(d, fusion_branches, heads, **(fusion_options or {})) if fusion_branches else None
 
@@ -89,10 +103,11 @@ class TokenPlanner(nn.Module):
         map_in = torch.cat([p["map_points"].flatten(-2) / POSITION_UNIT, p["map_prob"]], -1)
         agent_in = torch.cat([p["agent_vertices"].flatten(-2) / POSITION_UNIT, p["agent_prob"],
                               p["agent_velocity"] / VELOCITY_UNIT], -1)
-        if self.token_scale:
-            map_in = torch.cat([map_in, torch.log(p["map_b"].clamp_min(1e-6)).flatten(-2)], -1)
-            agent_in = torch.cat([agent_in, torch.log(p["agent_b"].clamp_min(1e-6)).flatten(-2)], -1)
-        map_t, agent_t = self.map_token(map_in.detach()), self.agent_token(agent_in.detach())
+        if self.scale_input is None:
+            map_t, agent_t = self.map_token(map_in.detach()), self.agent_token(agent_in.detach())
+        else:
+            map_t = self.scale_input["map"](self.map_token, map_in.detach(), p["map_b"])
+            agent_t = self.scale_input["agent"](self.agent_token, agent_in.detach(), p["agent_b"])
         if "map_query" in p:
             map_t, agent_t = map_t + p["map_query"], agent_t + p["agent_query"]
         map_keep, agent_keep = p["map_prob"][..., -1] < 0.5, p["agent_prob"][..., -1] < 0.5
