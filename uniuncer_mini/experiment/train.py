@@ -101,7 +101,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
     bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
 
-    fusion = [p for m in model.modules() if isinstance(m, (UncertaintyFusion, ScaleInput)) for p in m.parameters()]
+    b_pathway = [p for m in model.modules() if isinstance(m, (UncertaintyFusion, ScaleInput)) for p in m.parameters()]
 
     def run_stage(stage: int, n_epochs: int, n: int, parameters, step_loss):
         if not n_epochs:
@@ -111,7 +111,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
         scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
                                                         total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
         for epoch in range(n_epochs):
-            for p in fusion:  # frozen parameters get no gradient, so AdamW leaves them as they are
+            for p in b_pathway:  # frozen parameters get no gradient, so AdamW leaves them as they are
                 p.requires_grad_(fusion_delay == 0 or (stage == 2 and epoch >= fusion_delay))
             model.train()
             sums, t0 = {}, time.perf_counter()

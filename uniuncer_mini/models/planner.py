@@ -94,7 +94,8 @@ class TokenPlanner(nn.Module):
         super().__init__()
         self.map_token = mlp(N_MAP_POINTS * 2 + MAP_CLASSES + 1, d)
         self.agent_token = mlp(N_BOX_VERTICES * 2 + AGENT_CLASSES + 1 + 2, d)
-        self.scale_input = nn.ModuleDict({"map": ScaleInput(N_MAP_POINTS, d), "agent": ScaleInput(N_BOX_VERTICES, d)}) if token_scale else None
+        self.scale_input = (nn.ModuleDict({"map": ScaleInput(N_MAP_POINTS, d), "agent": ScaleInput(N_BOX_VERTICES, d)})
+                            if token_scale else None)
         self.empty_token = nn.Parameter(torch.randn(1, 1, d) * 0.02)  # always attendable: no scene is empty
         self.fusion = UncertaintyFusion(d, fusion_branches, heads, **(fusion_options or {})) if fusion_branches else None
 
