@@ -3,12 +3,11 @@
 E^u = Uncer_enc(V_hat): one MLP encoder, shared by the static and the dynamic branch as in the
 paper's notation, embeds every predicted vertex (mu and b per axis, or b only as in the official
 code), max-pools over an element's vertices (PointNet-style) and projects to a d-dim uncertainty
-feature. The queries of
-each branch then attend to their branch's features with their own multi-head cross-attention,
-Q^uncer = Attention(Q, E^u, E^u), and Q^uncer replaces Q downstream. As in the mmcv attention
-blocks SparseDrive uses, the attention output is added to its input (residual) and normalised.
-Elements outside the keep mask (padding, "no object") are no keys; a zero "null" key is always
-there, so a scene with nothing in a branch attends to nothing.
+feature. The queries of each branch then attend to their branch's features with their own
+multi-head cross-attention, Q^uncer = Attention(Q, E^u, E^u), and Q^uncer replaces Q downstream.
+As in the mmcv attention blocks SparseDrive uses, the attention output is added to its input
+(residual) and normalised. Elements outside the keep mask (padding, "no object") are no keys; a
+zero "null" key is always there, so a scene with nothing in a branch attends to nothing.
 
 mode="concat" is the official code's variant: each query is concatenated with its own element's
 uncertainty feature and passed through an MLP (residual and normalised as above), so an element's
@@ -32,6 +31,11 @@ FUSION_INPUTS = ("vertices", "scale")
 FUSION_MODES = ("attention", "concat", "film")
 FUSION_RESIDUALS = ("norm", "zero_init")
 POSITION_UNIT = 10.0  # metres; positions enter the encoder as mu / 10, scales as log b
+
+
+def log_scale(b: torch.Tensor) -> torch.Tensor:
+    """log b as every way in for b reads it; a noiseless world (noise_mult 0) has b = 0, hence the floor."""
+    return torch.log(b.clamp_min(1e-6))
 
 
 class UncertaintyFusion(nn.Module):
@@ -63,11 +67,11 @@ class UncertaintyFusion(nn.Module):
                 nn.init.zeros_(last.weight)
                 nn.init.zeros_(last.bias)
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
-        self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N), head-averaged
+        self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N + 1), head-averaged, key 0 the null key
 
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
-        log_b = torch.log(b.clamp_min(1e-6))  # a noiseless world (noise_mult 0) has b = 0
+        log_b = log_scale(b)
         parts = [log_b] if self.fusion_input == "scale" else [mu / POSITION_UNIT, log_b]
         # max_v relu(z_v) = relu(max_v z_v), values and gradients alike: the ReLU runs on one row
         # per element instead of one per vertex (in a planner step on 32 map elements of 20

@@ -26,7 +26,7 @@ from torch import nn
 
 from ..world.observe import N_HIST
 from .baselines import constant_velocity
-from .fusion import UncertaintyFusion
+from .fusion import UncertaintyFusion, log_scale
 from .gate import UncertaintyGate
 
 MAP_CLASSES, AGENT_CLASSES = 4, 5
@@ -80,7 +80,7 @@ class ScaleInput(nn.Module):
 
     def forward(self, token_mlp: nn.Sequential, x: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         first, activation, last = token_mlp
-        return last(activation(first(x) + self.linear(torch.log(b.clamp_min(1e-6)).flatten(-2))))
+        return last(activation(first(x) + self.linear(log_scale(b).flatten(-2))))
 
 
 class TokenPlanner(nn.Module):
