@@ -141,6 +141,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"fusion_delay": 2, "perception": "sensor", "d_uncer": True}, "fusion_delay"),
     ({"fusion_delay": 9, "perception": "sensor", "d_uncer": True, "fusion_residual": "zero_init", "planner_epochs": 9}, "fusion_delay"),
     ({"fusion_delay": -1}, "fusion_delay"),
+    ({"plan_clearance": -1.0}, "plan_clearance"),
+    ({"planner": "ego_mlp", "plan_clearance": 1.0}, "plan_clearance"),
     ({"token_scale": True, "perception": "ground_truth"}, "token_scale"),
     ({"planner_ensemble": 0}, "planner_ensemble"),
     ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),

@@ -83,6 +83,9 @@ class RunConfig:
     token_scale: bool = False                 # a probe of the instrument rows: each token's MLP reads its vertices'
                                               # true log b beside their positions (b with no fusion module),
                                               # through weights that start at zero
+    plan_clearance: float = 0.0               # weight of a training-only term keeping the trained plan 0.5 m clear of
+                                              # where the agents truly go (ours, after VAD's ego-agent constraint;
+                                              # 0: imitation only, as the paper)
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -229,6 +232,10 @@ def validate(cfg: RunConfig) -> None:
             _fail("uncertainty_source", f"an instrument row ({cfg.perception!r}) fuses the world's true b already")
         if cfg.uncer_gate and cfg.gate_target == "temporal":
             _fail("gate_target", "an instrument row has no temporal features; use gate_target='ego'")
+    if not 0 <= cfg.plan_clearance <= 100:
+        _fail("plan_clearance", f"must be in [0, 100] (a loss weight), got {cfg.plan_clearance}")
+    if cfg.plan_clearance and cfg.planner not in LEARNED_PLANNERS:
+        _fail("plan_clearance", f"weighs a term of the learned planners' loss; planner {cfg.planner!r} has none")
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:

@@ -22,7 +22,7 @@ import torch
 
 BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
               "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity",
-              "agent_velocity_measured")
+              "agent_velocity_measured", "agent_future", "agent_size")
 
 
 def to_batch(data: dict, index, device: str = "cpu") -> dict:

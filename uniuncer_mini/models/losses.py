@@ -6,18 +6,26 @@ scale), so a baseline row and a row with a module differ only by that module:
   dynamic: baseline 0.25 x L1(box) + 0.6 x L1(vertices); d_uncer: 0.25 x L1(box) + 0.6 x NLL(vertices)
 Classification is cross-entropy with a down-weighted "no object" class (DETR); planning is
 winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode classification;
-the velocity head is L1 in units of 10 m/s (the same in every row).
+the velocity head is L1 in units of 10 m/s (the same in every row). With plan_clearance (ours, a
+training-only term in the spirit of VAD's ego-agent constraint) the planning loss also keeps the
+trained mode clear of where the agents truly go: imitation alone teaches a planner to discount an
+agent it cannot see well, never to give it room.
 """
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
+from ..geometry import EGO_CENTRE_SHIFT, EGO_LENGTH, EGO_WIDTH
 from .laplace import nll
 from .matching import gather_matched
 from .planner import AGENT_CLASSES, MAP_CLASSES, VELOCITY_UNIT
 
 NO_OBJECT_WEIGHT = 0.1
+CLEARANCE_KEYS = ("agent_future", "agent_size", "agent_class")  # what the clearance term reads from a batch
+CLEARANCE_MARGIN = 0.5  # metres of room the clearance term asks between the ego's disks and an agent's box
+# the ego box (4.084 x 1.85 m) as three disks of its half width, centres along its heading
+EGO_DISK_OFFSETS = EGO_CENTRE_SHIFT + torch.tensor([-1.0, 0.0, 1.0]) * (EGO_LENGTH - EGO_WIDTH) / 2
 OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
 WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
            "agent_vel": 0.5, "plan_reg": 1.0, "plan_cls": 1.0}
@@ -54,6 +62,33 @@ def planning_target_mode(out: dict, anchors: torch.Tensor, command: torch.Tensor
     return (a - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)
 
 
+def trajectory_headings(traj: torch.Tensor) -> torch.Tensor:
+    """Heading (..., T) of each waypoint of (..., T, 2) by central differences with the origin
+    prepended, the last by a backward difference (geometry.yaw_from_trajectory without its
+    standstill rule: a still plan has room to keep all the same)."""
+    full = torch.cat([torch.zeros_like(traj[..., :1, :]), traj], -2)
+    diff = torch.cat([full[..., 2:, :] - full[..., :-2, :], full[..., -1:, :] - full[..., -2:-1, :]], -2)
+    return torch.atan2(diff[..., 1], diff[..., 0])
+
+
+def clearance_shortfall(traj: torch.Tensor, agent_future: torch.Tensor, agent_size: torch.Tensor,
+                        agent_valid: torch.Tensor, margin: float = CLEARANCE_MARGIN) -> torch.Tensor:
+    """How far (m) each waypoint of plans (B, T, 2) falls short of `margin` of room to the nearest
+    agent (B, A, T, 3 poses; sizes (B, A, 2) = (w, l); valid (B, A)): relu(margin - gap), (B, T),
+    the gap the signed distance from an ego disk to an agent's box less the disk's radius."""
+    yaw = trajectory_headings(traj).detach()  # room is made by moving, not by turning on the spot
+    heading = torch.stack([yaw.cos(), yaw.sin()], -1)                              # (B, T, 2)
+    disks = traj[:, :, None] + EGO_DISK_OFFSETS[:, None] * heading[:, :, None]     # (B, T, 3, 2)
+    rel = disks[:, None] - agent_future[:, :, :, None, :2]                          # (B, A, T, 3, 2)
+    c, s = agent_future[..., 2].cos()[..., None], agent_future[..., 2].sin()[..., None]
+    local = torch.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], -1).abs()
+    half = torch.stack([agent_size[..., 1], agent_size[..., 0]], -1)[:, :, None, None] / 2  # (l, w) / 2
+    q = local - half
+    signed = q.clamp_min(0).norm(dim=-1) + q.max(-1).values.clamp_max(0)           # (B, A, T, 3)
+    short = F.relu(margin - (signed - EGO_WIDTH / 2)).amax(-1)                      # (B, A, T)
+    return (short * agent_valid[..., None]).amax(1)
+
+
 def losses(model, out: dict, batch: dict) -> dict:
     """Weighted loss terms (name -> scalar tensor); their sum is the training loss."""
     terms = {}
@@ -76,18 +111,21 @@ def losses(model, out: dict, batch: dict) -> dict:
     velocity = out["agent_velocity"][b_i, q_i]
     terms["agent_vel"] = ((velocity - batch["agent_velocity"][b_i, g_i]).abs().mean() / VELOCITY_UNIT if len(b_i)
                           else velocity.sum() * 0.0)
-    return {name: WEIGHTS[name] * value for name, value in terms.items()} | planning_terms(model.anchors, out, batch)
+    return ({name: WEIGHTS[name] * value for name, value in terms.items()}
+            | planning_terms(model.anchors, out, batch, model.cfg.plan_clearance))
 
 
-def planning_terms(anchors: torch.Tensor, out: dict, batch: dict) -> dict:
+def planning_terms(anchors: torch.Tensor, out: dict, batch: dict, clearance: float = 0.0) -> dict:
     """Winner-takes-all L1 on the mode of the expert's command nearest the expert, and mode
     classification: the whole loss of a planner without perception heads; of an ensemble
-    (planner.PlannerEnsemble), the mean of its members' terms; of a cascade, the sum of its layers'."""
+    (planner.PlannerEnsemble), the mean of its members' terms; of a cascade, the sum of its layers'.
+    clearance > 0: plus that weight times the mean clearance_shortfall of the trained mode (the
+    batch then needs agent_future, agent_size and agent_class)."""
     if "members" in out:
-        terms = [planning_terms(anchors, member, batch) for member in out["members"]]
+        terms = [planning_terms(anchors, member, batch, clearance) for member in out["members"]]
         return {name: sum(t[name] for t in terms) / len(terms) for name in terms[0]}
     if "layers" in out:  # a cascade (diffusion.DiffusionPlanner): every layer is supervised, the terms summed
-        terms = [planning_terms(anchors, layer | {"prior": out["prior"]}, batch) for layer in out["layers"]]
+        terms = [planning_terms(anchors, layer | {"prior": out["prior"]}, batch, clearance) for layer in out["layers"]]
         return {name: sum(t[name] for t in terms) for name in terms[0]}
     command = batch["command"].long()
     best = planning_target_mode(out, anchors, command, batch["ego_future"])
@@ -95,7 +133,11 @@ def planning_terms(anchors: torch.Tensor, out: dict, batch: dict) -> dict:
     chosen = out["trajectories"][i, command, best]
     terms = {"plan_reg": (chosen - batch["ego_future"][..., :2]).abs().mean(),
              "plan_cls": F.cross_entropy(out["mode_logits"][i, command], best)}
-    return {name: WEIGHTS[name] * value for name, value in terms.items()}
+    terms = {name: WEIGHTS[name] * value for name, value in terms.items()}
+    if clearance > 0:
+        terms["plan_clearance"] = clearance * clearance_shortfall(
+            chosen, batch["agent_future"], batch["agent_size"], batch["agent_class"] >= 0).mean()
+    return terms
 
 
 def check_finite(terms: dict, step: int) -> None:

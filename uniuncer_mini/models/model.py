@@ -66,6 +66,7 @@ class ModelConfig:
     uncertainty_source: str = "predicted"  # "predicted" b, or "oracle": the world's true scale of the matched element;
                                            # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
     token_scale: bool = False          # instrument probe: b enters each token's MLP beside its vertices, no fusion module
+    plan_clearance: float = 0.0        # weight of the planning loss's clearance term (losses.clearance_shortfall; 0: none)
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
@@ -201,7 +202,7 @@ class PlanningModel(nn.Module):
     select_plan = staticmethod(select_plan)
 
     def planning_loss(self, out: dict, batch: dict) -> dict:
-        return planning_terms(self.anchors, out, batch)
+        return planning_terms(self.anchors, out, batch, self.cfg.plan_clearance)
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         return self.planning_loss(out, batch)
