@@ -17,7 +17,7 @@ from ..models.baselines import constant_velocity
 from ..models.fusion import UncertaintyFusion
 from ..models.planner import ScaleInput
 from ..models.interface import predict_plans, to_batch
-from ..models.losses import CLEARANCE_KEYS, check_finite
+from ..models.losses import check_finite
 from ..world.observe import COMMANDS
 
 
@@ -139,10 +139,9 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
 
     if planner_epochs:
         cache = planner_input_cache(model, planner_data, device=device)
-        planning_keys = ("ego_future", "command") + (CLEARANCE_KEYS if model.cfg.plan_clearance else ())
 
         def planner_loss(index):
-            batch = {k: torch.as_tensor(np.asarray(planner_data[k][index])).to(device) for k in planning_keys}
+            batch = {k: torch.as_tensor(np.asarray(planner_data[k][index])).to(device) for k in model.planning_keys}
             return model.planning_loss(model.planner(**_index(cache, torch.as_tensor(index))), batch)
         run_stage(2, planner_epochs, len(planner_data["raster"]), list(model.planner.parameters()), planner_loss)
     bar.close()

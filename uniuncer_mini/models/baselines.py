@@ -5,7 +5,7 @@ import numpy as np
 import torch
 
 from ..world.observe import COMMANDS, N_FUT
-from .interface import select_plan
+from .interface import PLANNING_KEYS, select_plan
 
 
 def constant_velocity(ego_status, horizon: int = N_FUT):
@@ -20,6 +20,7 @@ def constant_velocity(ego_status, horizon: int = N_FUT):
 class EgoStatusOnly(torch.nn.Module):
     """What the planners without perception share (models.interface): they read the ego status."""
     perceives = False
+    planning_keys = PLANNING_KEYS
     select_plan = staticmethod(select_plan)
 
     @staticmethod

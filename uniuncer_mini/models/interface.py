@@ -11,6 +11,7 @@ planner.PlannerEnsemble inside them) is a torch module with
     loss_terms(out, batch) -> dict  named scalar losses; their sum is what training minimises
     planner                         the module the planner-only stage trains (on cached planner_inputs)
     planning_loss(out, batch)       the planning terms alone, of planner(**planner_inputs)'s out
+    planning_keys                   the batch keys planning_loss reads
 
 so training (experiment.train) and evaluation (evaluation.evaluate) never ask which one it is. A
 planner with no parameters (constant velocity) is simply not trained.
@@ -20,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+PLANNING_KEYS = ("ego_future", "command")  # what every planning loss reads from a batch
 BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map_points", "map_noisy", "map_scale",
               "agent_class", "agent_box", "agent_vertices", "agent_noisy", "agent_scale", "agent_velocity",
               "agent_velocity_measured", "agent_future", "agent_size")

@@ -35,9 +35,9 @@ from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
 from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
                        AgentPatch, VertexEvidence, velocity_readout)
-from .interface import select_plan
+from .interface import PLANNING_KEYS, select_plan
 from .laplace import LaplaceHead
-from .losses import losses, planning_terms
+from .losses import CLEARANCE_KEYS, losses, planning_terms
 from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
                       PlannerEnsemble, dataset_perception, decoder)
@@ -203,6 +203,10 @@ class PlanningModel(nn.Module):
 
     def planning_loss(self, out: dict, batch: dict) -> dict:
         return planning_terms(self.anchors, out, batch, self.cfg.plan_clearance)
+
+    @property
+    def planning_keys(self) -> tuple[str, ...]:
+        return PLANNING_KEYS + (CLEARANCE_KEYS if self.cfg.plan_clearance else ())
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         return self.planning_loss(out, batch)
