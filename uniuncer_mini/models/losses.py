@@ -22,13 +22,13 @@ from .matching import gather_matched
 from .planner import AGENT_CLASSES, MAP_CLASSES, VELOCITY_UNIT
 
 NO_OBJECT_WEIGHT = 0.1
+OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
+WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
+           "agent_vel": 0.5, "plan_reg": 1.0, "plan_cls": 1.0}
 CLEARANCE_KEYS = ("agent_future", "agent_size", "agent_class")  # what the clearance term reads from a batch
 CLEARANCE_MARGIN = 0.5  # metres of room the clearance term asks between the ego's disks and an agent's box
 # the ego box (4.084 x 1.85 m) as three disks of its half width, centres along its heading
 EGO_DISK_OFFSETS = EGO_CENTRE_SHIFT + torch.tensor([-1.0, 0.0, 1.0]) * (EGO_LENGTH - EGO_WIDTH) / 2
-OBJECTNESS_POS_WEIGHT = 20.0  # about 5 agent cells among 256
-WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, "agent_box": 0.25, "agent_reg": 0.6,
-           "agent_vel": 0.5, "plan_reg": 1.0, "plan_cls": 1.0}
 
 
 class NonFiniteLoss(RuntimeError):
