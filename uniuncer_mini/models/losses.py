@@ -78,7 +78,7 @@ def clearance_shortfall(traj: torch.Tensor, agent_future: torch.Tensor, agent_si
     the gap the signed distance from an ego disk to an agent's box less the disk's radius."""
     yaw = trajectory_headings(traj).detach()  # room is made by moving, not by turning on the spot
     heading = torch.stack([yaw.cos(), yaw.sin()], -1)                              # (B, T, 2)
-    disks = traj[:, :, None] + EGO_DISK_OFFSETS[:, None] * heading[:, :, None]     # (B, T, 3, 2)
+    disks = traj[:, :, None] + EGO_DISK_OFFSETS.to(traj)[:, None] * heading[:, :, None]  # (B, T, 3, 2)
     rel = disks[:, None] - agent_future[:, :, :, None, :2]                          # (B, A, T, 3, 2)
     c, s = agent_future[..., 2].cos()[..., None], agent_future[..., 2].sin()[..., None]
     local = torch.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], -1).abs()
