@@ -188,7 +188,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="JSON file of RunConfig fields; flags given here override it")
     for flag, help_ in (("--s-uncer", "static Laplace head + fusion"), ("--d-uncer", "dynamic Laplace head + fusion"),
                         ("--uncer-gate", "uncertainty-aware gate"), ("--map-refine", "map vertices refined from the raster"),
-                        ("--token-scale", "instrument probe: true log b in each token's MLP, no fusion module")):
+                        ("--token-scale", "instrument probe: true log b in each token's MLP, no fusion module"),
+                        ("--fresh-noise", "instrument sensor rows: each training batch draws the sensor's noise anew")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "scale_evidence", "dynamic_vertices", "fusion_input", "fusion_mode", "fusion_residual", "uncertainty_source",
                  "planner", "perception", "planner_reads", "diffusion_status", "device"):

@@ -86,6 +86,9 @@ class RunConfig:
     plan_clearance: float = 0.0               # weight of a training-only term keeping the trained plan 0.5 m clear of
                                               # where the agents truly go (ours, after VAD's ego-agent constraint;
                                               # 0: imitation only, as the paper)
+    fresh_noise: bool = False                 # instrument "sensor" rows: every training batch draws the sensor's noise
+                                              # afresh from the true b (the world's Laplace draw, anew), so a planner
+                                              # cannot learn a training scene's draw by heart; tests read the stored draw
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -140,7 +143,8 @@ class RunConfig:
 
     def model_config(self) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(ModelConfig)}
-        return ModelConfig(**{k: v for k, v in self.to_dict().items() if k in names})
+        return ModelConfig(**{k: v for k, v in self.to_dict().items() if k in names},
+                           velocity_noise=self.world_config().velocity_noise)
 
     def world_config(self) -> WorldConfig:
         return WorldConfig.from_dict(self.world)
@@ -236,6 +240,12 @@ def validate(cfg: RunConfig) -> None:
         _fail("plan_clearance", f"must be in [0, 100] (a loss weight), got {cfg.plan_clearance}")
     if cfg.plan_clearance and cfg.planner not in LEARNED_PLANNERS:
         _fail("plan_clearance", f"weighs a term of the learned planners' loss; planner {cfg.planner!r} has none")
+    if cfg.fresh_noise:
+        if cfg.perception != "sensor":
+            _fail("fresh_noise", f"redraws the noise of an instrument row's sensor: it needs perception 'sensor', got {cfg.perception!r}")
+        if cfg.world_config().noise_correlation:
+            _fail("fresh_noise", "draws independent noise per vertex, as the world does only with noise_correlation 0; "
+                                 f"this world has {cfg.world_config().noise_correlation}")
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:

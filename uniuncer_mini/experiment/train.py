@@ -142,7 +142,8 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
 
         def planner_loss(index):
             batch = {k: torch.as_tensor(np.asarray(planner_data[k][index])).to(device) for k in model.planning_keys}
-            return model.planning_loss(model.planner(**_index(cache, torch.as_tensor(index))), batch)
+            inputs = model.training_inputs(_index(cache, torch.as_tensor(index)), batch)
+            return model.planning_loss(model.planner(**inputs), batch)
         run_stage(2, planner_epochs, len(planner_data["raster"]), list(model.planner.parameters()), planner_loss)
     bar.close()
     model.load_state_dict(log["best_state"])

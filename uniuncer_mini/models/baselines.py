@@ -27,6 +27,10 @@ class EgoStatusOnly(torch.nn.Module):
     def planner_inputs(batch: dict) -> dict:
         return {"ego_status": batch["ego_status"]}
 
+    @staticmethod
+    def training_inputs(inputs: dict, batch: dict) -> dict:
+        return inputs
+
 
 class ConstantVelocity(EgoStatusOnly):
     """constant_velocity as a planner: the same plan for every command, nothing to train."""

@@ -40,7 +40,8 @@ from .laplace import LaplaceHead
 from .losses import CLEARANCE_KEYS, losses, planning_terms
 from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
-                      PlannerEnsemble, dataset_perception, decoder)
+                      PlannerEnsemble, REDRAW_KEYS, dataset_perception, decoder,
+                      redraw_sensor_noise)
 
 CURRENT_CHANNELS = MAP_EVIDENCE_CHANNELS + MOTION_CHANNELS  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
@@ -67,6 +68,8 @@ class ModelConfig:
                                            # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
     token_scale: bool = False          # instrument probe: b enters each token's MLP beside its vertices, no fusion module
     plan_clearance: float = 0.0        # weight of the planning loss's clearance term (losses.clearance_shortfall; 0: none)
+    fresh_noise: bool = False          # instrument "sensor" rows: training draws the sensor's noise afresh (planner.redraw_sensor_noise)
+    velocity_noise: float = 0.4        # the world's velocity_noise (RunConfig.model_config copies it): the velocity noise fresh_noise draws
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
@@ -197,7 +200,14 @@ class PlanningModel(nn.Module):
 
     def forward(self, batch: dict) -> dict:
         inputs = self.planner_inputs(batch)
+        if self.training:
+            inputs = self.training_inputs(inputs, batch)
         return {**self.planner(**inputs), "planner_inputs": inputs}
+
+    def training_inputs(self, inputs: dict, batch: dict) -> dict:
+        """What the planner reads in a training step, from planner_inputs(batch) (or their cache):
+        the same, but for an instrument row with fresh_noise, whose sensor draws its noise anew."""
+        return inputs
 
     select_plan = staticmethod(select_plan)
 
@@ -206,7 +216,8 @@ class PlanningModel(nn.Module):
 
     @property
     def planning_keys(self) -> tuple[str, ...]:
-        return PLANNING_KEYS + (CLEARANCE_KEYS if self.cfg.plan_clearance else ())
+        return (PLANNING_KEYS + (CLEARANCE_KEYS if self.cfg.plan_clearance else ())
+                + (REDRAW_KEYS if self.cfg.fresh_noise else ()))
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
         return self.planning_loss(out, batch)
@@ -367,3 +378,8 @@ class InstrumentPlanner(PlanningModel):
         if self.cfg.uncertainty_source == "constant":  # the fusion module as it is, with nothing to learn from b
             perception.update({k: torch.full_like(perception[k], CONTROL_SCALE) for k in ("map_b", "agent_b")})
         return {"perception": perception, "ego_status": batch["ego_status"]}
+
+    def training_inputs(self, inputs: dict, batch: dict) -> dict:
+        if not self.cfg.fresh_noise:
+            return inputs
+        return inputs | {"perception": redraw_sensor_noise(inputs["perception"], batch, self.cfg.velocity_noise)}

@@ -68,6 +68,27 @@ def dataset_perception(batch: dict, source: str, with_scale: bool = False) -> di
     return out
 
 
+REDRAW_KEYS = ("map_points", "map_scale", "agent_vertices", "agent_scale", "agent_velocity")  # what a redraw reads
+
+
+def redraw_sensor_noise(perception: dict, batch: dict, velocity_noise: float) -> dict:
+    """perception (dataset_perception's, source "sensor") with the sensor's noise drawn anew from
+    the batch's truth and true b: each vertex and axis Laplace(0, b), each velocity axis Laplace(0,
+    velocity_noise x its centre's b), as the world draws them (sensor.draw_noise with
+    noise_correlation 0, observe.observe); b itself stays as it was."""
+    return perception | {"map_points": batch["map_points"] + laplace_noise(batch["map_scale"]),
+                         "agent_vertices": batch["agent_vertices"] + laplace_noise(batch["agent_scale"]),
+                         "agent_velocity": batch["agent_velocity"]
+                         + laplace_noise(velocity_noise * batch["agent_scale"][..., -1, :])}
+
+
+def laplace_noise(scale: torch.Tensor) -> torch.Tensor:
+    """Laplace(0, scale) draws from torch's global generator, by the inverse CDF (scale 0, a padding
+    slot, draws 0: torch.distributions.Laplace needs scale > 0)."""
+    u = torch.rand_like(scale) - 0.5
+    return -scale * torch.sign(u) * torch.log1p(-2 * u.abs())
+
+
 class ScaleInput(nn.Module):
     """token_scale's way in for b (a probe, no fusion module): the log b of an element's vertices
     through a linear map, added to the first layer of the element's token MLP. The map starts at
