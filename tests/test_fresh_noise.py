@@ -1,9 +1,9 @@
 """fresh_noise: the instrument sensor's noise drawn anew in every training batch, against the
-world's own draw and torch.distributions.Laplace, and its wiring."""
+world's own draw and scipy's Laplace, and its wiring."""
 import numpy as np
 import pytest
 import torch
-from scipy.stats import kstest, ks_2samp
+from scipy.stats import kstest, ks_2samp, laplace
 
 from uniuncer_mini.experiment import run
 from uniuncer_mini.experiment.runconfig import RunConfig
@@ -21,13 +21,14 @@ def batch():
     return to_batch(data, slice(0, 40))
 
 
-def test_laplace_noise_is_torch_distributions_laplace_and_zero_at_scale_zero():
+def test_laplace_noise_is_scipys_laplace_finite_and_zero_at_scale_zero():
     torch.manual_seed(0)
     scale = torch.tensor([0.0, 0.7]).repeat(20_000)
     draws = laplace_noise(scale)
     assert torch.equal(draws[scale == 0], torch.zeros(20_000))
-    reference = torch.distributions.Laplace(0.0, 0.7)
-    assert kstest(draws[scale > 0].numpy(), lambda x: reference.cdf(torch.as_tensor(x)).numpy()).pvalue > 1e-3
+    assert kstest(draws[scale > 0].numpy(), laplace(scale=0.7).cdf).pvalue > 1e-3
+    # an inverse CDF of torch.rand met u = 0 (log 0) about once in 2^24 draws: a run died of it
+    assert torch.isfinite(laplace_noise(torch.full((4_000_000,), 0.5))).all()
 
 
 def test_a_redraw_is_distributed_as_the_worlds_draw_and_keeps_the_rest(batch):

@@ -83,10 +83,10 @@ def redraw_sensor_noise(perception: dict, batch: dict, velocity_noise: float) ->
 
 
 def laplace_noise(scale: torch.Tensor) -> torch.Tensor:
-    """Laplace(0, scale) draws from torch's global generator, by the inverse CDF (scale 0, a padding
-    slot, draws 0: torch.distributions.Laplace needs scale > 0)."""
-    u = torch.rand_like(scale) - 0.5
-    return -scale * torch.sign(u) * torch.log1p(-2 * u.abs())
+    """Laplace(0, scale) draws from torch's global generator; scale 0 (a padding slot) draws 0,
+    where torch.distributions.Laplace needs a scale > 0."""
+    real = scale > 0
+    return torch.where(real, torch.distributions.Laplace(0.0, torch.where(real, scale, 1.0)).sample(), 0.0)
 
 
 class ScaleInput(nn.Module):
