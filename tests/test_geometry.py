@@ -1,7 +1,8 @@
 import numpy as np
 
 from uniuncer_mini.geometry import (box_to_vertices, polygons_overlap, trajectory_collisions, yaw_from_trajectory,
-                                    box_corners, points_in_any_polygon, clip_polyline, resample_polyline)
+                                    box_corners, points_in_any_polygon, clip_polyline, resample_polyline, padded_lengths,
+                                    padded_slices, resample_padded, to_frame)
 
 
 def test_box_to_vertices_axis_aligned():
@@ -58,3 +59,48 @@ def test_points_in_polygon_and_polyline_helpers():
     assert len(parts) == 1 and np.isclose(parts[0][0, 0], -5) and np.isclose(parts[0][-1, 0], 5)
     pts = resample_polyline(np.array([[0, 0], [1, 0], [1, 1]], float), 5)
     np.testing.assert_allclose(np.linalg.norm(np.diff(pts, axis=0), axis=1), 0.5)
+
+
+def _lines(rng, count=40):
+    """Random polylines with the awkward cases: one vertex, repeated vertices, zero length, long runs."""
+    lines = [np.cumsum(rng.normal(0, rng.uniform(0.1, 5), (rng.integers(1, 60), 2)), 0) for _ in range(count)]
+    lines[0] = np.zeros((3, 2))                       # no length
+    lines[1] = np.repeat(lines[1][:4], 2, axis=0)     # every vertex twice
+    return lines
+
+
+def test_resample_padded_is_resample_polyline_bit_for_bit():
+    rng = np.random.default_rng(0)
+    lines = _lines(rng)
+    n = np.array([len(p) for p in lines])
+    padded = padded_slices(np.concatenate(lines), np.cumsum(n) - n, n)
+    points = rng.integers(2, 80, len(lines))
+    got = resample_padded(padded, n, padded_lengths(padded), points)
+    want = np.concatenate([resample_polyline(p, k) for p, k in zip(lines, points)])
+    assert got.tobytes() == want.tobytes()
+
+
+def test_the_worlds_map_lines_are_clip_and_resample_line_by_line_bit_for_bit():
+    """Oracle: observe._polylines as it was, one clip_polyline and resample_polyline per line."""
+    from uniuncer_mini.world.config import WorldConfig
+    from uniuncer_mini.world.observe import N_POINTS, _in_bev, _polylines
+    cfg, rng = WorldConfig(), np.random.default_rng(1)
+    lines = [(k, 30 * rng.normal(size=2) + p) for k, p in enumerate(_lines(rng, 60))]
+    lines.append((99, np.array([[0, 0], [10, 0], [10, 5], [0, 5], [0, 0]], float)))  # a closed crossing inside
+    origin, yaw = np.array([3.0, -2.0]), 0.4
+    want = []
+    for key, pts in lines:
+        local = to_frame(pts, origin, yaw)
+        near = np.flatnonzero(_in_bev(cfg, local, 3))
+        if not len(near):
+            continue
+        if np.array_equal(pts[0], pts[-1]) and _in_bev(cfg, local).all():
+            want.append((key, resample_polyline(local, N_POINTS)))
+            continue
+        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
+            want.append((key, resample_polyline(part, N_POINTS)))
+    nearest = np.array([np.linalg.norm(p, axis=1).min() for _, p in want])
+    want = [want[k] for k in np.argsort(nearest, kind="stable")[:30]]
+    got = _polylines(cfg, lines, origin, yaw, 30)
+    assert len(want) > 20 and [k for k, _ in got] == [k for k, _ in want]
+    assert all(g.tobytes() == w.tobytes() for (_, g), (_, w) in zip(got, want))

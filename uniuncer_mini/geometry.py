@@ -156,6 +156,46 @@ def clip_polyline(pts: np.ndarray, x_range, y_range, spacing: float = 0.5, min_l
     return [dense[a:b] for a, b in zip(starts, stops) if (b - a - 1) * spacing >= min_length]
 
 
+def padded_slices(flat: np.ndarray, starts: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(L, N, 2): the polylines flat[starts[i]:starts[i] + n[i]] (n >= 1), each run on at its last
+    point to the longest's N: a zero-length tail leaves every arc length of a line as it was."""
+    return flat[starts[:, None] + np.minimum(np.arange(n.max()), n[:, None] - 1)]
+
+
+def padded_lengths(lines: np.ndarray) -> np.ndarray:
+    """(L, N) polyline_lengths of each padded line (padded_slices), the same bits."""
+    out = np.zeros(lines.shape[:2])
+    np.cumsum(vector_lengths(lines[:, 1:] - lines[:, :-1]), axis=1, out=out[:, 1:])
+    return out
+
+
+def resample_padded(lines: np.ndarray, n: np.ndarray, lengths: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """resample_polyline(line i, points[i]) of every padded line (padded_slices, padded_lengths),
+    concatenated ((sum points, 2)), bit for bit: np.interp's arithmetic on each line's own arrays,
+    in a few calls for all of them."""
+    rows = np.arange(len(lines))
+    total = lengths[rows, n - 1]
+    starts = np.cumsum(points) - points
+    row = np.repeat(rows, points)
+    t = (np.arange(points.sum()) - np.repeat(starts, points)) * (total / (points - 1))[row]
+    t[starts + points - 1] = total
+    j = np.empty(len(t), np.int64)
+    for r in rows:  # np.interp's search: the last vertex at or before each t
+        part = slice(starts[r], starts[r] + points[r])
+        j[part] = np.searchsorted(lengths[r, :n[r]], t[part], side="right") - 1
+    at_end = j >= n[row] - 1
+    j1 = np.where(at_end, j, j + 1)
+    s0, y0 = lengths[row, j], lines[row, j]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = (lines[row, j1] - y0) / (lengths[row, j1] - s0)[:, None]
+        out = slope * (t - s0)[:, None] + y0
+    exact = at_end | (s0 == t)  # np.interp returns the vertex itself there
+    out[exact] = y0[exact]
+    flat = total[row] <= 0      # no length: every point is the first vertex
+    out[flat] = lines[row[flat], 0]
+    return out
+
+
 def segments_cross(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """Whether segments p0-p1 and q0-q1 (broadcast, (..., 2)) properly intersect."""
     def cross(o, a, b):

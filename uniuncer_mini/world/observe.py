@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, clip_polyline, resample_polyline, to_frame,
-                        wrap_angle)
+from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, padded_lengths, padded_slices, resample_padded,
+                        to_frame, wrap_angle)
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
@@ -34,29 +34,59 @@ def _in_bev(cfg, pts, margin=0.0):
 
 
 def _polylines(cfg, lines, origin, yaw0, limit):
-    """Clip world polylines to the BEV in the ego frame, resample each part to N_POINTS."""
+    """Clip world polylines to the BEV in the ego frame, resample each part to N_POINTS: for each
+    line, geometry.clip_polyline (spacing 1 m) and resample_polyline, bit for bit, with the
+    lines' arrays padded to one shape so that each step is one call for all of them."""
     if not lines:
         return []
     sizes = np.array([len(pts) for _, pts in lines])
     starts = np.cumsum(sizes) - sizes
-    local_all = to_frame(np.concatenate([pts for _, pts in lines]), origin, yaw0)  # all lines in one call
+    world_all = np.concatenate([pts for _, pts in lines])
+    local_all = to_frame(world_all, origin, yaw0)                     # all lines in one call
     near_all = _in_bev(cfg, local_all, 3)
-    out = []
-    for m in np.flatnonzero(np.add.reduceat(near_all, starts)):
-        key, pts = lines[m]
-        local = local_all[starts[m]:starts[m] + sizes[m]]
-        near = np.flatnonzero(near_all[starts[m]:starts[m] + sizes[m]])
-        closed = np.array_equal(pts[0], pts[-1])  # crossings repeat their first corner
-        if closed and _in_bev(cfg, local).all():
-            out.append((key, resample_polyline(local, N_POINTS)))
-            continue
-        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
-            out.append((key, resample_polyline(part, N_POINTS)))
-    if not out:
+    index = np.arange(len(near_all)) - np.repeat(starts, sizes)      # vertex index within its line
+    first_near = np.minimum.reduceat(np.where(near_all, index, len(near_all)), starts)
+    last_near = np.maximum.reduceat(np.where(near_all, index, -1), starts)
+    # crossings repeat their first corner: kept whole where all of one lies inside the BEV
+    whole = (world_all[starts] == world_all[starts + sizes - 1]).all(1) & np.logical_and.reduceat(_in_bev(cfg, local_all), starts)
+    lo = np.where(whole, 0, np.maximum(0, first_near - 1))          # else the near stretch and one vertex more
+    hi = np.where(whole, sizes, np.minimum(sizes, last_near + 2))
+    near_lines = np.flatnonzero(last_near >= 0)
+    whole_of, cut_of = near_lines[whole[near_lines]], near_lines[~whole[near_lines]]
+    parts, part_of = [], []
+    if len(whole_of):
+        parts.append(_resampled(local_all, starts[whole_of], sizes[whole_of]))
+        part_of.append(whole_of)
+    if len(cut_of):
+        cut, n = padded_slices(local_all, starts[cut_of] + lo[cut_of], hi[cut_of] - lo[cut_of]), hi[cut_of] - lo[cut_of]
+        lengths = padded_lengths(cut)
+        counts = np.maximum(2, np.ceil(lengths[np.arange(len(cut)), n - 1] / 1.0).astype(int) + 1)
+        dense = resample_padded(cut, n, lengths, counts)              # clip_polyline's densify, 1 m apart
+        line = np.repeat(np.arange(len(cut)), counts)
+        inside = ((dense[:, 0] >= cfg.bev_x[0]) & (dense[:, 0] <= cfg.bev_x[1]) &
+                  (dense[:, 1] >= cfg.bev_y[0]) & (dense[:, 1] <= cfg.bev_y[1]))
+        new_line = np.ones(len(inside) + 1, bool)                     # a run never goes on into the next line
+        new_line[1:-1] = line[1:] != line[:-1]
+        run_start = np.flatnonzero(inside & (new_line[:-1] | ~np.roll(inside, 1)))
+        run_stop = np.flatnonzero(inside & (new_line[1:] | ~np.roll(inside, -1))) + 1
+        keep = (run_stop - run_start - 1) * 1.0 >= 2.0                 # clip_polyline's min_length
+        if keep.any():
+            parts.append(_resampled(dense, run_start[keep], run_stop[keep] - run_start[keep]))
+            part_of.append(cut_of[line[run_start[keep]]])
+    if not parts:
         return []
-    parts = np.array([p for _, p in out])
+    parts = np.concatenate(parts).reshape(-1, N_POINTS, 2)
+    part_of = np.concatenate(part_of)
+    order = np.argsort(part_of, kind="stable")                        # line by line, as the lines came
+    parts, part_of = parts[order], part_of[order]
     nearest = np.sqrt((parts * parts).sum(-1)).min(1)
-    return [out[k] for k in np.argsort(nearest, kind="stable")[:limit]]
+    return [(lines[part_of[k]][0], parts[k]) for k in np.argsort(nearest, kind="stable")[:limit]]
+
+
+def _resampled(flat: np.ndarray, starts: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(sum, 2): resample_polyline(flat[start:start + n], N_POINTS) of each line, concatenated."""
+    lines = padded_slices(flat, starts, n)
+    return resample_padded(lines, n, padded_lengths(lines), np.full(len(n), N_POINTS))
 
 
 def _ego_status(ego: np.ndarray) -> np.ndarray:
