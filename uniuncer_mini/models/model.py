@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..world.config import WorldConfig
 from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
 from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
@@ -69,7 +70,7 @@ class ModelConfig:
     token_scale: bool = False          # instrument probe: b enters each token's MLP beside its vertices, no fusion module
     plan_clearance: float = 0.0        # weight of the planning loss's clearance term (losses.clearance_shortfall; 0: none)
     fresh_noise: bool = False          # instrument "sensor" rows: training draws the sensor's noise afresh (planner.redraw_sensor_noise)
-    velocity_noise: float = 0.4        # the world's velocity_noise (RunConfig.model_config copies it): the velocity noise fresh_noise draws
+    velocity_noise: float = WorldConfig.velocity_noise  # the world's (RunConfig.model_config copies it): the velocity noise fresh_noise draws
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
