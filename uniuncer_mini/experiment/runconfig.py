@@ -243,9 +243,10 @@ def validate(cfg: RunConfig) -> None:
     if cfg.fresh_noise:
         if cfg.perception != "sensor":
             _fail("fresh_noise", f"redraws the noise of an instrument row's sensor: it needs perception 'sensor', got {cfg.perception!r}")
-        if cfg.world_config().noise_correlation:
+        correlation = cfg.world_config().noise_correlation
+        if correlation:
             _fail("fresh_noise", "draws independent noise per vertex, as the world does only with noise_correlation 0; "
-                                 f"this world has {cfg.world_config().noise_correlation}")
+                                 f"this world has {correlation}")
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:

@@ -14,19 +14,19 @@ import torch
 
 from uniuncer_mini.evaluation.evaluate import evaluate
 from uniuncer_mini.experiment.run import datasets, load_model
-from uniuncer_mini.models.planner import laplace_noise
+from uniuncer_mini.models.planner import REDRAW_KEYS, redraw_sensor_noise
 
 torch.set_num_threads(1)
 SCENES = 3000
 
 
 def fresh_draw(data: dict, velocity_noise: float, seed: int = 0) -> dict:
+    """The scenes with the sensor's noise drawn anew, by the redraw fresh_noise trains on."""
     torch.manual_seed(seed)
-    out = dict(data)
-    for noisy, truth, scale in (("map_noisy", "map_points", data["map_scale"]), ("agent_noisy", "agent_vertices", data["agent_scale"]),
-                                ("agent_velocity_measured", "agent_velocity", velocity_noise * data["agent_scale"][..., -1, :])):
-        out[noisy] = (data[truth] + laplace_noise(torch.as_tensor(scale)).numpy()).astype(data[noisy].dtype)
-    return out
+    truth = {k: torch.as_tensor(data[k]) for k in REDRAW_KEYS}
+    fresh = redraw_sensor_noise({}, truth, velocity_noise)
+    stored = {"map_points": "map_noisy", "agent_vertices": "agent_noisy", "agent_velocity": "agent_velocity_measured"}
+    return data | {stored[k]: v.numpy().astype(data[stored[k]].dtype) for k, v in fresh.items()}
 
 
 for run in map(Path, sys.argv[1:]):
