@@ -85,6 +85,19 @@ def test_same_config_same_metrics(full_run, tmp_path):
             assert again[name] == value or (value != value and again[name] != again[name]), name
 
 
+def test_a_run_scored_at_its_last_epoch_is_the_same_training_scored_without_selection(full_run, tmp_path):
+    """checkpoint "last": its plans are those of full_run's own last.pt (selection changes nothing
+    in training), and load_model reloads the weights the run was scored with."""
+    cfg, _, best_dir = full_run
+    last = RunConfig(**{**cfg.to_dict(), "checkpoint": "last", "out": str(tmp_path / "last")})
+    run.run_experiment(last, progress=False)
+    test = run.test_split(cfg, progress=False)
+    with np.load(tmp_path / "last" / "per_scene.npz") as z:
+        scored = z["plan"]
+    np.testing.assert_allclose(predict_plans(run.load_model(best_dir, "last.pt")[1], test), scored, atol=1e-5)
+    np.testing.assert_allclose(predict_plans(run.load_model(tmp_path / "last")[1], test), scored, atol=1e-5)
+
+
 @pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])
 def test_reference_planners(planner, tmp_path):
     m = run.run_experiment(RunConfig(preset="smoke", planner=planner, out=str(tmp_path / planner)), progress=False)
@@ -122,6 +135,7 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
 @pytest.mark.parametrize("values, field", [
     ({"s_uncer": "true"}, "s_uncer"),
     ({"seed": 1.5}, "seed"),
+    ({"checkpoint": "final"}, "checkpoint"),
     ({"epochs": 0}, "epochs"),
     ({"preset": "huge"}, "preset"),
     ({"gate_target": "space"}, "gate_target"),

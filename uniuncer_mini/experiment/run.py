@@ -92,13 +92,14 @@ def build_model(cfg: RunConfig, train_data: dict | None = None, anchors: torch.T
     return perception_model(cfg.model_config(), anchors)
 
 
-def load_model(run_dir, checkpoint: str = "best.pt"):
-    """(RunConfig, trained planner in eval mode) of a finished run folder."""
+def load_model(run_dir, checkpoint: str | None = None):
+    """(RunConfig, trained planner in eval mode) of a finished run folder, from the checkpoint file
+    given, else from the one the run was scored with (its RunConfig.checkpoint)."""
     run_dir = Path(run_dir)
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     if cfg.planner == "constant_velocity":  # nothing was trained, so nothing was saved
         return cfg, build_model(cfg).eval()
-    state = torch.load(run_dir / checkpoint, map_location="cpu")["model"]
+    state = torch.load(run_dir / (checkpoint or f"{cfg.checkpoint}.pt"), map_location="cpu")["model"]
     anchors = torch.zeros_like(state["planner.anchors"]) if "planner.anchors" in state else None
     model = build_model(cfg, anchors=anchors)
     model.load_state_dict(state)
@@ -125,7 +126,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"], cfg.fusion_delay)
+                        data["planner"], cfg.fusion_delay, cfg.checkpoint)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
@@ -192,7 +193,7 @@ def _parser() -> argparse.ArgumentParser:
                         ("--fresh-noise", "instrument sensor rows: each training batch draws the sensor's noise anew")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "scale_evidence", "dynamic_vertices", "fusion_input", "fusion_mode", "fusion_residual", "uncertainty_source",
-                 "planner", "perception", "planner_reads", "diffusion_status", "device"):
+                 "planner", "perception", "planner_reads", "diffusion_status", "device", "checkpoint"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
     for name in ("data_seed", "threads", "modes", "planner_ensemble", "fusion_delay", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",

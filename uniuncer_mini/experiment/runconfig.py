@@ -28,6 +28,7 @@ DYNAMIC_VERTICES = ("corners_centre", "centre")
 UNCERTAINTY_SOURCES = ("predicted", "oracle", "constant")
 DEVICES = ("cpu", "cuda")
 BENCHMARKS = ("open_loop", "navhard")
+CHECKPOINTS = ("best", "last")
 
 # Data and schedule of each preset. The test scenes are the same for every row and seed of a
 # preset (data_seed), so rows can be compared paired, scene by scene. The paper preset scores
@@ -53,7 +54,7 @@ NAVHARD_PRESETS = {
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "scale_evidence": SCALE_EVIDENCE, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "fusion_residual": FUSION_RESIDUALS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
-           "benchmark": BENCHMARKS}
+           "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS}
 
 
 @dataclass(frozen=True)
@@ -110,13 +111,16 @@ class RunConfig:
     seed: int = 0                    # model initialisation and batch order
     data_seed: int = 0               # world scenes: train (stream data_seed), val (+1), test (+2)
     device: str = "cpu"              # "cpu", or "cuda" where a GPU exists
+    checkpoint: str = "best"         # the weights a run is scored with: "best" (lowest validation L2 over both
+                                     # stages) or "last" (the end of the one-cycle schedule: no selection on
+                                     # val_scenes' few hundred scenes, so no spread between seeds from it)
     threads: int = 0                 # torch CPU threads; 0: OMP_NUM_THREADS if set, else one per core (a sweep worker uses 1)
     out: str = ""                    # run folder for config.json, metrics.json, log.csv, checkpoints ("" = none)
     world: dict = field(default_factory=dict)  # WorldConfig fields to override
     # --- overrides of the preset (None: the preset's value) --------------------------------------
     train_scenes: int | None = None  # training scenes of the first stage (the whole model)
     planner_scenes: int | None = None  # training scenes of the planner stage (they include the first train_scenes)
-    val_scenes: int | None = None    # validation scenes (selects the best checkpoint)
+    val_scenes: int | None = None    # validation scenes (select the best checkpoint)
     test_scenes: int | None = None   # held-out test scenes
     epochs: int | None = None        # passes over the training scenes, the whole model on all its losses
     planner_epochs: int | None = None  # then passes of the planner alone on the frozen perception (0: none)

@@ -83,7 +83,8 @@ def _index(inputs, index):
 
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
-          device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0) -> dict:
+          device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0,
+          checkpoint: str = "best") -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
@@ -91,8 +92,9 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     planner can see more scenes). With fusion_delay > 0 the ways in for b (fusion modules,
     token_scale's ScaleInput) stay frozen through the first stage and the first fusion_delay
     planner epochs (a fusion with residual "zero_init" and ScaleInput start as the identity), so b
-    is added to a planner that has learned without it. Returns the history (one dict per epoch) and loads the best
-    weights (lowest validation L2, over both stages) back."""
+    is added to a planner that has learned without it. Returns the history (one dict per epoch);
+    with checkpoint "best" it loads the best weights (lowest validation L2, over both stages) back,
+    with "last" it keeps those of the last epoch."""
     planner_data = train_data if planner_data is None else planner_data
     bs = schedule["batch_size"]
     epochs, planner_epochs = schedule["epochs"], schedule.get("planner_epochs", 0)
@@ -146,7 +148,8 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
             return model.planning_loss(model.planner(**inputs), batch)
         run_stage(2, planner_epochs, len(planner_data["raster"]), list(model.planner.parameters()), planner_loss)
     bar.close()
-    model.load_state_dict(log["best_state"])
+    if checkpoint == "best":
+        model.load_state_dict(log["best_state"])
     return {"history": log["history"], "best_val_l2_avg": log["best"], "steps": log["step"]}
 
 

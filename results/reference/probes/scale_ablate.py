@@ -14,7 +14,7 @@ from uniuncer_mini.evaluation.evaluate import evaluate
 torch.set_num_threads(1)
 test = None
 for run in map(Path, sys.argv[1:]):
-    cfg, model = load_model(run, "best.pt")
+    cfg, model = load_model(run)
     if test is None:
         test = test_split(cfg, progress=False)
     variants = {"true b": test}

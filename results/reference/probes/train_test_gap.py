@@ -30,7 +30,7 @@ def fresh_draw(data: dict, velocity_noise: float, seed: int = 0) -> dict:
 
 
 for run in map(Path, sys.argv[1:]):
-    cfg, model = load_model(run, "best.pt")
+    cfg, model = load_model(run)
     data = datasets(cfg, progress=False)
     seen = {k: v[:SCENES] for k, v in data["planner"].items()}
     variants = {"training scenes, the stored draw": seen,
