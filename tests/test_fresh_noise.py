@@ -1,14 +1,15 @@
 """fresh_noise: the instrument sensor's noise drawn anew in every training batch, against the
-world's own draw and scipy's Laplace, and its wiring."""
+world's own draw and scipy's Laplace, and its wiring; b_jitter, the training-time jitter of the
+true b, against scipy's normal."""
 import numpy as np
 import pytest
 import torch
-from scipy.stats import kstest, ks_2samp, laplace
+from scipy.stats import kstest, ks_2samp, laplace, norm
 
 from uniuncer_mini.experiment import run
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.interface import to_batch
-from uniuncer_mini.models.planner import dataset_perception, laplace_noise, redraw_sensor_noise
+from uniuncer_mini.models.planner import dataset_perception, jitter_scale, laplace_noise, redraw_sensor_noise
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
 
@@ -67,3 +68,27 @@ def test_a_fresh_noise_run_trains_both_stages_and_repeats_itself(tmp_path):
     metrics = [run.run_experiment(RunConfig(preset="smoke", perception="sensor", fresh_noise=True, epochs=1, planner_epochs=1,
                                             out=str(tmp_path / str(k))), progress=False) for k in range(2)]
     assert metrics[0]["l2_avg"] == metrics[1]["l2_avg"] and np.isfinite(metrics[0]["l2_avg"])
+
+
+def test_a_jittered_b_is_the_true_b_times_a_lognormal_factor_and_keeps_the_rest(batch):
+    torch.manual_seed(2)
+    stored = dataset_perception(batch, "sensor", with_scale=True)
+    jittered = jitter_scale(stored, 0.3)
+    for key in ("map_b", "agent_b"):
+        real = stored[key] > 0
+        assert kstest(torch.log(jittered[key][real] / stored[key][real]).numpy(), norm(scale=0.3).cdf).pvalue > 1e-3, key
+        assert torch.equal(jittered[key][~real], stored[key][~real])  # padding keeps b = 0
+    for key in ("map_points", "agent_vertices", "agent_velocity", "map_prob", "agent_prob"):
+        assert jittered[key] is stored[key]
+
+
+def test_only_training_steps_of_a_b_jitter_row_read_a_jittered_b(batch):
+    cfg = RunConfig(preset="smoke", perception="sensor", token_scale=True, b_jitter=0.3)
+    model = run.build_model(cfg, anchors=torch.zeros(3, 6, 6, 2))
+    true_b = model.planner_inputs(batch)["perception"]["agent_b"]
+    model.eval()
+    assert torch.equal(model(batch)["planner_inputs"]["perception"]["agent_b"], true_b)
+    model.train()
+    read = model(batch)["planner_inputs"]["perception"]
+    assert not torch.equal(read["agent_b"], true_b)
+    assert torch.equal(read["agent_vertices"], model.planner_inputs(batch)["perception"]["agent_vertices"])  # no fresh_noise

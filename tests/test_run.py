@@ -136,6 +136,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"s_uncer": "true"}, "s_uncer"),
     ({"seed": 1.5}, "seed"),
     ({"checkpoint": "final"}, "checkpoint"),
+    ({"b_jitter": -0.1, "perception": "sensor", "token_scale": True}, "b_jitter"),
+    ({"b_jitter": 0.3, "perception": "sensor"}, "b_jitter"),
     ({"epochs": 0}, "epochs"),
     ({"preset": "huge"}, "preset"),
     ({"gate_target": "space"}, "gate_target"),

@@ -196,6 +196,7 @@ def _parser() -> argparse.ArgumentParser:
                  "planner", "perception", "planner_reads", "diffusion_status", "device", "checkpoint"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
+    p.add_argument("--b-jitter", type=float, help="instrument rows with b: s.d. of the training-time jitter of log b")
     for name in ("data_seed", "threads", "modes", "planner_ensemble", "fusion_delay", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
                  "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)

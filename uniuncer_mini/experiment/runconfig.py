@@ -90,6 +90,9 @@ class RunConfig:
     fresh_noise: bool = False                 # instrument "sensor" rows: every training batch draws the sensor's noise
                                               # afresh from the true b (the world's Laplace draw, anew), so a planner
                                               # cannot learn a training scene's draw by heart; tests read the stored draw
+    b_jitter: float = 0.0                     # instrument rows with b: every training batch reads each vertex's b times
+                                              # exp(N(0, b_jitter)), so an exact b cannot key a training scene (ours;
+                                              # 0: none); tests read the true b
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -251,6 +254,11 @@ def validate(cfg: RunConfig) -> None:
         if correlation:
             _fail("fresh_noise", "draws independent noise per vertex, as the world does only with noise_correlation 0; "
                                  f"this world has {correlation}")
+    if not 0 <= cfg.b_jitter <= 3:
+        _fail("b_jitter", f"must be in [0, 3] (the s.d. of log b's jitter), got {cfg.b_jitter}")
+    if cfg.b_jitter and not (cfg.perception == "sensor" and (cfg.s_uncer or cfg.d_uncer or cfg.token_scale)):
+        _fail("b_jitter", "jitters the true b an instrument row reads: it needs perception 'sensor' with s_uncer, d_uncer "
+                          "or token_scale")
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:

@@ -8,7 +8,8 @@ planner.PlannerEnsemble inside them) is a torch module with
                                     out["mode_logits"] (B, 3, K), out["planner_inputs"]
     planner_inputs(batch) -> dict   what its planner stage reads (cached when perception is frozen)
     training_inputs(inputs, batch)  what its planner reads in a training step, from those inputs (the
-                                    same, but where training redraws them: an instrument row's fresh_noise)
+                                    same, but where training redraws them: an instrument row's fresh_noise
+                                    or b_jitter)
     select_plan(out, command)       (B, T, 2): the plan for each scene's driving command
     loss_terms(out, batch) -> dict  named scalar losses; their sum is what training minimises
     planner                         the module the planner-only stage trains (on cached planner_inputs)

@@ -41,7 +41,7 @@ from .laplace import LaplaceHead
 from .losses import CLEARANCE_KEYS, losses, planning_terms
 from .matching import gather_matched, match
 from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, VELOCITY_UNIT, Planner,
-                      PlannerEnsemble, REDRAW_KEYS, dataset_perception, decoder,
+                      PlannerEnsemble, REDRAW_KEYS, dataset_perception, decoder, jitter_scale,
                       redraw_sensor_noise)
 
 CURRENT_CHANNELS = MAP_EVIDENCE_CHANNELS + MOTION_CHANNELS  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
@@ -71,6 +71,7 @@ class ModelConfig:
     plan_clearance: float = 0.0        # weight of the planning loss's clearance term (losses.clearance_shortfall; 0: none)
     fresh_noise: bool = False          # instrument "sensor" rows: training draws the sensor's noise afresh (planner.redraw_sensor_noise)
     velocity_noise: float = WorldConfig.velocity_noise  # the world's (RunConfig.model_config copies it): the velocity noise fresh_noise draws
+    b_jitter: float = 0.0              # instrument rows with b: training reads b x exp(N(0, b_jitter)) per vertex (planner.jitter_scale)
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
     decoder_layers: int = 3            # layers of the map and agent decoders
@@ -207,7 +208,8 @@ class PlanningModel(nn.Module):
 
     def training_inputs(self, inputs: dict, batch: dict) -> dict:
         """What the planner reads in a training step, from planner_inputs(batch) (or their cache):
-        the same, but for an instrument row with fresh_noise, whose sensor draws its noise anew."""
+        the same, but for an instrument row with fresh_noise, whose sensor draws its noise anew, or
+        with b_jitter, whose b is jittered."""
         return inputs
 
     select_plan = staticmethod(select_plan)
@@ -381,6 +383,9 @@ class InstrumentPlanner(PlanningModel):
         return {"perception": perception, "ego_status": batch["ego_status"]}
 
     def training_inputs(self, inputs: dict, batch: dict) -> dict:
-        if not self.cfg.fresh_noise:
-            return inputs
-        return inputs | {"perception": redraw_sensor_noise(inputs["perception"], batch, self.cfg.velocity_noise)}
+        perception = inputs["perception"]
+        if self.cfg.fresh_noise:
+            perception = redraw_sensor_noise(perception, batch, self.cfg.velocity_noise)
+        if self.cfg.b_jitter:
+            perception = jitter_scale(perception, self.cfg.b_jitter)
+        return inputs | {"perception": perception}

@@ -82,6 +82,13 @@ def redraw_sensor_noise(perception: dict, batch: dict, velocity_noise: float) ->
                          + laplace_noise(velocity_noise * batch["agent_scale"][..., -1, :])}
 
 
+def jitter_scale(perception: dict, sigma: float) -> dict:
+    """perception with every vertex's b times its own exp(N(0, sigma)) factor (b_jitter): the b a
+    planner reads no longer repeats exactly from epoch to epoch, so it cannot key a training
+    scene by it; padding (b = 0) stays 0."""
+    return perception | {k: perception[k] * torch.exp(sigma * torch.randn_like(perception[k])) for k in ("map_b", "agent_b")}
+
+
 def laplace_noise(scale: torch.Tensor) -> torch.Tensor:
     """Laplace(0, scale) draws from torch's global generator; scale 0 (a padding slot) draws 0,
     where torch.distributions.Laplace needs a scale > 0."""
