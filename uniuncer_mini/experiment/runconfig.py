@@ -91,8 +91,8 @@ class RunConfig:
                                               # afresh from the true b (the world's Laplace draw, anew), so a planner
                                               # cannot learn a training scene's draw by heart; tests read the stored draw
     b_jitter: float = 0.0                     # instrument rows with b: every training batch reads each vertex's b times
-                                              # exp(N(0, b_jitter)), so an exact b cannot key a training scene (ours;
-                                              # 0: none); tests read the true b
+                                              # exp(N(0, b_jitter)), a probe of whether an exact b lets a planner learn
+                                              # its training scenes by it (ours; 0: none); tests read the true b
     uncertainty_source: str = "predicted"     # "oracle": fusion gets the world's true noise scale of matched elements;
                                               # "constant" (instrument rows): every vertex the same b, a control
     planner: str = "sparsedrive"     # "sparsedrive" (the model), "diffusiondrive" (its perception, the mini DiffusionDrive
@@ -123,7 +123,7 @@ class RunConfig:
     # --- overrides of the preset (None: the preset's value) --------------------------------------
     train_scenes: int | None = None  # training scenes of the first stage (the whole model)
     planner_scenes: int | None = None  # training scenes of the planner stage (they include the first train_scenes)
-    val_scenes: int | None = None    # validation scenes (select the best checkpoint)
+    val_scenes: int | None = None    # validation scenes (logged every epoch; they pick checkpoint "best")
     test_scenes: int | None = None   # held-out test scenes
     epochs: int | None = None        # passes over the training scenes, the whole model on all its losses
     planner_epochs: int | None = None  # then passes of the planner alone on the frozen perception (0: none)

@@ -84,8 +84,8 @@ def redraw_sensor_noise(perception: dict, batch: dict, velocity_noise: float) ->
 
 def jitter_scale(perception: dict, sigma: float) -> dict:
     """perception with every vertex's b times its own exp(N(0, sigma)) factor (b_jitter): the b a
-    planner reads no longer repeats exactly from epoch to epoch, so it cannot key a training
-    scene by it; padding (b = 0) stays 0."""
+    planner reads no longer repeats exactly from epoch to epoch (a probe of whether an exact b is
+    what lets it learn its training scenes); padding (b = 0) stays 0."""
     return perception | {k: perception[k] * torch.exp(sigma * torch.randn_like(perception[k])) for k in ("map_b", "agent_b")}
 
 
