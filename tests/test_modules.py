@@ -455,6 +455,25 @@ def test_planner_input_cache_is_what_the_forward_pass_feeds_the_planner(scenes, 
         torch.testing.assert_close(tensors(cache)[key], value, msg=key)
 
 
+@pytest.mark.parametrize("kind", ["instrument", "ego_mlp"])
+def test_a_planner_that_reads_no_raster_plans_and_trains_the_same_from_its_batch_keys(scenes, kind):
+    """Oracle: the same planner on a batch of every array. Its own batch (batch_keys) leaves the
+    raster out, and plans, cache and losses are the same without it."""
+    from uniuncer_mini.models.baselines import EgoMLP
+    from uniuncer_mini.models.interface import predict_plans
+    torch.manual_seed(0)
+    model = (_model(scenes, perception="sensor", s_uncer=True, d_uncer=True, plan_clearance=1.0) if kind == "instrument"
+             else EgoMLP().eval())
+    assert "raster" not in model.batch_keys
+    whole, own = to_batch(scenes, slice(0, 6)), to_batch(scenes, slice(0, 6), keys=model.batch_keys)
+    assert set(own) == set(model.batch_keys)
+    with torch.no_grad():
+        expected = model.select_plan(model(whole), whole["command"]).numpy()
+        np.testing.assert_array_equal(predict_plans(model, scenes), expected)  # one batch of the same 6
+        model.train()
+        torch.testing.assert_close(model.loss_terms(model(own), own), model.loss_terms(model(whole), whole))
+
+
 def _ensemble(scenes, members):
     torch.manual_seed(1)
     return make_planner(ModelConfig(planner_ensemble=members, perception="ground_truth"), planning_anchors(scenes, 6, 0),

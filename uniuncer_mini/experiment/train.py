@@ -67,7 +67,7 @@ def planner_input_cache(model, data: dict, batch_size: int = 64, device: str = "
     model.eval()
     parts = []
     for start in range(0, len(data["raster"]), batch_size):
-        parts.append(model.planner_inputs(to_batch(data, slice(start, start + batch_size), device)))
+        parts.append(model.planner_inputs(to_batch(data, slice(start, start + batch_size), device, model.batch_keys)))
 
     def stack(items):
         if isinstance(items[0], dict):
@@ -135,7 +135,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
             _end_epoch(model, log, stage, scheduler, sums, steps_per_epoch, val_data, device, run_dir, t0)
 
     def joint_loss(index):
-        batch = to_batch(train_data, index, device)
+        batch = to_batch(train_data, index, device, model.batch_keys)
         return model.loss_terms(model(batch), batch)
     run_stage(1, epochs, len(train_data["raster"]), list(model.parameters()), joint_loss)
 

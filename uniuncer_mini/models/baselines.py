@@ -21,6 +21,7 @@ class EgoStatusOnly(torch.nn.Module):
     """What the planners without perception share (models.interface): they read the ego status."""
     perceives = False
     planning_keys = PLANNING_KEYS
+    batch_keys = ("ego_status",) + PLANNING_KEYS
     select_plan = staticmethod(select_plan)
 
     @staticmethod

@@ -15,6 +15,9 @@ planner.PlannerEnsemble inside them) is a torch module with
     planner                         the module the planner-only stage trains (on cached planner_inputs)
     planning_loss(out, batch)       the planning terms alone, of planner(**planner_inputs)'s out
     planning_keys                   the batch keys planning_loss reads
+    batch_keys                      the dataset arrays forward and loss_terms read: to_batch makes only
+                                    these (an instrument row or ego-status planner never reads the raster,
+                                    whose float copy is most of a batch)
 
 so training (experiment.train) and evaluation (evaluation.evaluate) never ask which one it is. A
 planner with no parameters (constant velocity) is simply not trained.
@@ -30,10 +33,12 @@ BATCH_KEYS = ("raster", "ego_status", "ego_future", "command", "map_class", "map
               "agent_velocity_measured", "agent_future", "agent_size")
 
 
-def to_batch(data: dict, index, device: str = "cpu") -> dict:
-    """Torch tensors of the scenes `index`: the raster as float in [0, 1], the rest as stored."""
-    batch = {k: torch.as_tensor(np.asarray(data[k][index])) for k in BATCH_KEYS}
-    batch["raster"] = batch["raster"].float() / 255.0
+def to_batch(data: dict, index, device: str = "cpu", keys: tuple[str, ...] = BATCH_KEYS) -> dict:
+    """Torch tensors of the scenes `index`, the arrays `keys` (default every one a planner may read):
+    the raster as float in [0, 1], the rest as stored."""
+    batch = {k: torch.as_tensor(np.asarray(data[k][index])) for k in keys}
+    if "raster" in batch:
+        batch["raster"] = batch["raster"].float() / 255.0
     return {k: v.to(device) for k, v in batch.items()}
 
 
@@ -43,7 +48,7 @@ def predict_plans(model, data: dict, batch_size: int = 64, device: str = "cpu") 
     model.eval()
     plans = []
     for start in range(0, len(data["raster"]), batch_size):
-        batch = to_batch(data, slice(start, start + batch_size), device)
+        batch = to_batch(data, slice(start, start + batch_size), device, model.batch_keys)
         plans.append(model.select_plan(model(batch), batch["command"]).cpu().numpy())
     return np.concatenate(plans)
 

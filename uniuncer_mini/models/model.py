@@ -36,7 +36,7 @@ from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
 from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
                        AgentPatch, VertexEvidence, velocity_readout)
-from .interface import PLANNING_KEYS, select_plan
+from .interface import BATCH_KEYS, PLANNING_KEYS, select_plan
 from .laplace import LaplaceHead
 from .losses import CLEARANCE_KEYS, losses, planning_terms
 from .matching import gather_matched, match
@@ -195,6 +195,7 @@ class PlanningModel(nn.Module):
     planner_inputs(batch); the planning loss on its anchors. Without perception heads the
     planning loss is the whole loss."""
     perceives = False  # has perception heads (evaluate scores them)
+    batch_keys = BATCH_KEYS
 
     @property
     def anchors(self) -> torch.Tensor:
@@ -370,6 +371,7 @@ class InstrumentPlanner(PlanningModel):
     true b of every vertex (with uncertainty_source="constant" the same CONTROL_SCALE for every
     vertex instead: what the fusion module does with no information in b). No raster, no
     perception training."""
+    batch_keys = tuple(k for k in BATCH_KEYS if k != "raster")
 
     def __init__(self, cfg: ModelConfig, anchors: torch.Tensor):
         super().__init__()
