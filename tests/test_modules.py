@@ -9,10 +9,10 @@ import torch.nn.functional as F
 
 from uniuncer_mini.experiment.train import planner_input_cache, planning_anchors
 from uniuncer_mini.geometry import box_to_vertices
-from uniuncer_mini.models.baselines import constant_velocity
+from uniuncer_mini.models.baselines import EgoMLP, constant_velocity
 from uniuncer_mini.models.fusion import CrossAttention, UncertaintyFusion
 from uniuncer_mini.models.gate import UncertaintyGate
-from uniuncer_mini.models.interface import select_plan, to_batch
+from uniuncer_mini.models.interface import predict_plans, select_plan, to_batch
 from uniuncer_mini.models.losses import planning_terms
 from uniuncer_mini.models.matching import match, vertex_cost
 from uniuncer_mini.models.model import (BEV_CENTRE, BEV_HALF, CURRENT_CHANNELS, DYNAMIC_CHANNELS, MOTION_CHANNELS,
@@ -458,9 +458,7 @@ def test_planner_input_cache_is_what_the_forward_pass_feeds_the_planner(scenes, 
 @pytest.mark.parametrize("kind", ["instrument", "ego_mlp"])
 def test_a_planner_that_reads_no_raster_plans_and_trains_the_same_from_its_batch_keys(scenes, kind):
     """Oracle: the same planner on a batch of every array. Its own batch (batch_keys) leaves the
-    raster out, and plans, cache and losses are the same without it."""
-    from uniuncer_mini.models.baselines import EgoMLP
-    from uniuncer_mini.models.interface import predict_plans
+    raster out, and plans and losses are the same without it."""
     torch.manual_seed(0)
     model = (_model(scenes, perception="sensor", s_uncer=True, d_uncer=True, plan_clearance=1.0) if kind == "instrument"
              else EgoMLP().eval())
