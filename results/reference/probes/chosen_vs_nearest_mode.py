@@ -6,25 +6,40 @@ chosen one.
 
     python results/reference/probes/chosen_vs_nearest_mode.py RUN [RUN ...]    # instrument runs
 """
-import sys, numpy as np, torch
+import sys
 from pathlib import Path
-from uniuncer_mini.experiment.run import load_model, test_split, datasets
+
+import numpy as np
+import torch
+
+from uniuncer_mini.experiment.run import datasets, load_model
 from uniuncer_mini.models.interface import to_batch
+
 torch.set_num_threads(1)
+SCENES, BATCH = 3000, 250
+
+
+def mode_errors(model, data: dict) -> list[dict]:
+    """Per planner of the ensemble: the chosen and the nearest mode's distance, and their agreement, per scene."""
+    members = [{"chosen": [], "nearest": [], "agree": []} for _ in model.planner.members]
+    with torch.no_grad():
+        for start in range(0, len(data["raster"]), BATCH):
+            batch = to_batch(data, slice(start, start + BATCH), keys=model.batch_keys)
+            out = model.planner(**model.planner_inputs(batch))
+            scene, command = torch.arange(len(batch["command"])), batch["command"].long()
+            expert = batch["ego_future"][:, None, :, :2]
+            for member, o in zip(members, out["members"]):
+                err = (o["trajectories"][scene, command] - expert).norm(dim=-1).mean(-1)   # (B, K modes)
+                top = o["mode_logits"][scene, command].argmax(-1)
+                member["chosen"].append(err[scene, top].numpy())
+                member["nearest"].append(err.min(-1).values.numpy())
+                member["agree"].append((top == err.argmin(-1)).numpy())
+    return [{k: np.concatenate(v).mean() for k, v in m.items()} for m in members]
+
+
 for run in map(Path, sys.argv[1:]):
     cfg, model = load_model(run)
-    for split, data in (("test", test_split(cfg, progress=False)), ("train", {k: v[:3000] for k, v in datasets(cfg, progress=False)["planner"].items()})):
-        chosen, nearest, agree = [[] for _ in range(3)], [[] for _ in range(3)], [[] for _ in range(3)]
-        with torch.no_grad():
-            for s in range(0, 3000, 250):
-                batch = to_batch(data, slice(s, s + 250), keys=model.batch_keys)
-                out = model.planner(**model.planner_inputs(batch))
-                i = torch.arange(len(batch["command"])); cmd = batch["command"].long()
-                expert = batch["ego_future"][..., :2]
-                for m, o in enumerate(out["members"]):
-                    traj, logits = o["trajectories"][i, cmd], o["mode_logits"][i, cmd]   # (B, K, T, 2), (B, K)
-                    err = (traj - expert[:, None]).norm(dim=-1).mean(-1)                 # (B, K)
-                    chosen[m].append(err[i, logits.argmax(-1)].numpy()); nearest[m].append(err.min(-1).values.numpy())
-                    agree[m].append((logits.argmax(-1) == err.argmin(-1)).numpy())
-        print(run.name, split, " | ".join(f"chosen {np.concatenate(c).mean():.3f} nearest {np.concatenate(n).mean():.3f} agree {np.concatenate(a).mean():.2f}"
-                                   for c, n, a in zip(chosen, nearest, agree)), flush=True)
+    data = datasets(cfg, progress=False)
+    for split, scenes in (("test", data["test"]), ("train", {k: v[:SCENES] for k, v in data["planner"].items()})):
+        print(run.name, split, " | ".join(f"chosen {m['chosen']:.3f} nearest {m['nearest']:.3f} agree {m['agree']:.2f}"
+                                          for m in mode_errors(model, scenes)), flush=True)
