@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ablations.__main__ import main as ablations_main
-from uniuncer_mini.experiment import run
+from uniuncer_mini.experiment import run, train
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models import losses
 from uniuncer_mini.models.interface import predict_plans
@@ -83,6 +83,43 @@ def test_same_config_same_metrics(full_run, tmp_path):
     for name, value in metrics.items():
         if name not in TIMINGS:
             assert again[name] == value or (value != value and again[name] != again[name]), name
+
+
+class Interrupted(Exception):
+    """Stands for a run stopped from outside (a killed worker, the end of a session)."""
+
+
+def test_an_interrupted_run_started_again_resumes_after_its_last_epoch_and_ends_as_if_never_stopped(
+        full_run, tmp_path, monkeypatch, capsys):
+    """Stopped within the joint stage (epoch 2), then at its end before the planner stage (epoch 4),
+    each time started again: metrics, per-scene arrays and log equal full_run's."""
+    cfg, metrics, whole = full_run
+    cut = RunConfig(**{**cfg.to_dict(), "out": str(tmp_path / "cut")})
+    real_atomic_write = train.atomic_write
+    for stop_after in (2, 4):
+        def atomic_write_then_stop(path, write, suffix=".tmp"):
+            real_atomic_write(path, write, suffix)
+            if path.name == train.RESUME and torch.load(path, weights_only=False)["epoch"] == stop_after:
+                raise Interrupted
+        monkeypatch.setattr(train, "atomic_write", atomic_write_then_stop)
+        with pytest.raises(Interrupted):
+            run.run_experiment(cut, progress=False)
+        monkeypatch.undo()
+        assert not (tmp_path / "cut" / "metrics.json").exists()
+        resumed = "resuming the training after epoch"
+        assert (resumed in capsys.readouterr().out) == (stop_after == 4)
+    assert run.resume_state(tmp_path / "cut", run.resume_tag(RunConfig(**{**cut.to_dict(), "seed": 1}))) is None
+
+    again = run.run_experiment(cut, progress=False)
+    assert f"{resumed} 4 of 5" in capsys.readouterr().out
+    for name, value in metrics.items():
+        if name not in TIMINGS:
+            assert again[name] == value or (value != value and again[name] != again[name]), name
+    with np.load(whole / "per_scene.npz") as a, np.load(tmp_path / "cut" / "per_scene.npz") as b:
+        assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
+    logs = [pd.read_csv(folder / "log.csv").drop(columns="seconds") for folder in (whole, tmp_path / "cut")]
+    pd.testing.assert_frame_equal(*logs)
+    assert not (tmp_path / "cut" / train.RESUME).exists()  # a finished run leaves no resume.pt
 
 
 def test_a_run_scored_at_its_last_epoch_is_the_same_training_scored_without_selection(full_run, tmp_path):

@@ -2,7 +2,8 @@
 
     python -m uniuncer_mini.experiment.run --preset quick --seed 0 --s-uncer --d-uncer --uncer-gate --out results/runs/full
 
-The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, per_scene.npz
+The run folder gets config.json (first), log.csv (per epoch), last.pt and best.pt, resume.pt
+while training is unfinished (a run of the same config started again takes it up), per_scene.npz
 (per test scene and step: L2, collisions, the plan; the same with the prefix hard_ for the hard
 split) and, last and only for a run that finished, metrics.json (hard_... for the hard split).
 A run with benchmark="navhard" learns 4 s plans and is scored on the two-stage benchmark instead
@@ -33,9 +34,10 @@ from ..models.model import InstrumentPlanner, MiniSparseDrive
 from ..world.config import DATASET_FORMAT, ConfigError
 from ..world.dataset import dataset
 from .runconfig import CHOICES, RunConfig
-from .train import planning_anchors, train, trajectory_anchors
+from .train import RESUME, planning_anchors, resume_state, train, trajectory_anchors
 
-STALE = ("metrics.json", "per_scene.npz", "log.csv", "last.pt", "best.pt")
+RESULTS = ("metrics.json", "per_scene.npz")
+STALE = RESULTS + ("log.csv", "last.pt", "best.pt")
 
 
 def run_id(cfg: RunConfig) -> str:
@@ -115,7 +117,10 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         if run_dir.exists() and not run_dir.is_dir():
             raise ConfigError(f"RunConfig.out: {run_dir} exists and is not a folder")
         run_dir.mkdir(parents=True, exist_ok=True)
-        for name in STALE:  # a rerun replaces the previous results; a failed one leaves none
+        resuming = resume_state(run_dir, resume_tag(cfg)) is not None
+        # a rerun replaces the previous results, a failed one leaves none; one that takes up an
+        # interrupted training keeps its log and checkpoints (train rewrites them from resume.pt)
+        for name in RESULTS if resuming else STALE + (RESUME,):
             (run_dir / name).unlink(missing_ok=True)
         write_json(run_dir / "config.json", cfg.to_dict())
     torch.set_num_threads(cfg.threads or int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1))
@@ -126,7 +131,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"], cfg.fusion_delay, cfg.checkpoint)
+                        data["planner"], cfg.fusion_delay, cfg.checkpoint, resume_tag(cfg) if run_dir else None)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
@@ -140,7 +145,14 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     if run_dir is not None:
         atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **per_scene), suffix=".tmp.npz")
         write_json(run_dir / "metrics.json", metrics)
+        (run_dir / RESUME).unlink(missing_ok=True)
     return metrics
+
+
+def resume_tag(cfg: RunConfig) -> dict:
+    """What an interrupted run's resume.pt must match to be taken up: the same config in the same
+    dataset format."""
+    return cfg.to_dict() | {"dataset_format": DATASET_FORMAT}
 
 
 def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dict, dict]:

@@ -1,5 +1,7 @@
 """Training: batches from a world dataset, planning anchors, the AdamW loop with a one-cycle
-schedule, a per-epoch log and the last and best checkpoints (best = lowest validation L2)."""
+schedule, a per-epoch log and the last and best checkpoints (best = lowest validation L2), and
+resume.pt: after every epoch, all a training interrupted there needs to go on as if it had not
+been (weights, optimiser, schedule, batch order, random state, log)."""
 from __future__ import annotations
 
 import csv
@@ -19,6 +21,8 @@ from ..models.planner import ScaleInput
 from ..models.interface import predict_plans, to_batch
 from ..models.losses import check_finite
 from ..world.observe import COMMANDS
+
+RESUME = "resume.pt"
 
 
 def expert_departures(data: dict) -> np.ndarray:
@@ -60,6 +64,16 @@ def _save(path: Path, model, epoch: int, val_l2: float):
     atomic_write(path, lambda tmp: torch.save({"model": model.state_dict(), "epoch": epoch, "val_l2": val_l2}, tmp))
 
 
+def resume_state(run_dir: Path | None, tag) -> dict | None:
+    """The state run_dir/resume.pt holds if it was written by a training tagged `tag` (None: no
+    resuming), else None."""
+    path = None if run_dir is None or tag is None else Path(run_dir) / RESUME
+    if path is None or not path.exists():
+        return None
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    return state if state.get("tag") == tag else None
+
+
 @torch.no_grad()
 def planner_input_cache(model, data: dict, batch_size: int = 64, device: str = "cpu") -> dict:
     """The planner's inputs (model.planner_inputs: perception dict, ego status, temporal features)
@@ -84,7 +98,7 @@ def _index(inputs, index):
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
           device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0,
-          checkpoint: str = "best") -> dict:
+          checkpoint: str = "best", resume_tag=None) -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
@@ -94,7 +108,10 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     planner epochs (a fusion with residual "zero_init" and ScaleInput start as the identity), so b
     is added to a planner that has learned without it. Returns the history (one dict per epoch);
     with checkpoint "best" it loads the best weights (lowest validation L2, over both stages) back,
-    with "last" it keeps those of the last epoch."""
+    with "last" it keeps those of the last epoch. With run_dir and resume_tag (any value that
+    equals itself only for the same experiment), every epoch ends by writing run_dir/resume.pt,
+    and a resume.pt of the same tag found there is taken up after its epoch: the outcome is the
+    same, bit for bit, as that of a training never interrupted."""
     planner_data = train_data if planner_data is None else planner_data
     bs = schedule["batch_size"]
     epochs, planner_epochs = schedule["epochs"], schedule.get("planner_epochs", 0)
@@ -102,17 +119,37 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     log = {"history": [], "best": float("inf"), "best_state": None, "step": 0}
     total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
     bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
+    resumed = resume_state(run_dir, resume_tag)
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        log.update(resumed["log"])
+        order.set_state(resumed["order"])
+        torch.set_rng_state(resumed["rng"])
+        (run_dir / "log.csv").unlink(missing_ok=True)
+        for row in log["history"]:
+            _append_log(run_dir / "log.csv", row)
+        bar.update(log["step"])
+        print(f"resuming the training after epoch {len(log['history'])} of {epochs + planner_epochs}", flush=True)
 
     b_pathway = [p for m in model.modules() if isinstance(m, (UncertaintyFusion, ScaleInput)) for p in m.parameters()]
 
     def run_stage(stage: int, n_epochs: int, n: int, parameters, step_loss):
         if not n_epochs:
             return
+        if resumed is None or resumed["stage"] < stage:
+            done = 0
+        else:  # the epochs of this stage the resumed training had finished (all of an earlier stage)
+            done = resumed["epoch"] if resumed["stage"] == stage else n_epochs
+        if done == n_epochs:
+            return
         steps_per_epoch = -(-n // bs)
         optimiser = torch.optim.AdamW(parameters, lr=schedule["lr"], weight_decay=1e-2)
         scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
                                                         total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
-        for epoch in range(n_epochs):
+        if done:
+            optimiser.load_state_dict(resumed["optimiser"])
+            scheduler.load_state_dict(resumed["scheduler"])
+        for epoch in range(done, n_epochs):
             for p in b_pathway:  # frozen parameters get no gradient, so AdamW leaves them as they are
                 p.requires_grad_(fusion_delay == 0 or (stage == 2 and epoch >= fusion_delay))
             model.train()
@@ -133,6 +170,12 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
                 bar.update()
                 bar.set_postfix(loss=f"{loss.item():.3f}", refresh=False)
             _end_epoch(model, log, stage, scheduler, sums, steps_per_epoch, val_data, device, run_dir, t0)
+            if run_dir is not None and resume_tag is not None:  # last: the random state after validation
+                state = {"tag": resume_tag, "stage": stage, "epoch": epoch + 1, "model": model.state_dict(),
+                         "optimiser": optimiser.state_dict(), "scheduler": scheduler.state_dict(),
+                         "order": order.get_state(), "rng": torch.get_rng_state(),
+                         "log": {k: log[k] for k in ("history", "best", "best_state", "step")}}
+                atomic_write(run_dir / RESUME, lambda tmp: torch.save(state, tmp))
 
     def joint_loss(index):
         batch = to_batch(train_data, index, device, model.batch_keys)
