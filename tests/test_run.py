@@ -77,25 +77,26 @@ def test_smoke_loss_decreases_and_both_stages_are_logged(full_run):
     assert log.loc[log["stage"] == 2, "plan_reg"].notna().all()
 
 
-def test_same_config_same_metrics(full_run, tmp_path):
-    cfg, metrics, _ = full_run
-    again = run.run_experiment(RunConfig(**{**cfg.to_dict(), "out": str(tmp_path / "again")}), progress=False)
-    for name, value in metrics.items():
-        if name not in TIMINGS:
-            assert again[name] == value or (value != value and again[name] != again[name]), name
-
-
 class Interrupted(Exception):
     """Stands for a run stopped from outside (a killed worker, the end of a session)."""
 
 
-def test_an_interrupted_run_started_again_resumes_after_its_last_epoch_and_ends_as_if_never_stopped(
+def _same_weights(a, b) -> bool:
+    a, b = (torch.load(path, weights_only=False)["model"] for path in (a, b))
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_an_interrupted_run_started_again_trains_as_if_never_stopped_and_is_scored_at_its_last_epoch(
         full_run, tmp_path, monkeypatch, capsys):
-    """Stopped within the joint stage (epoch 2), then at its end before the planner stage (epoch 4),
-    each time started again: metrics, per-scene arrays and log equal full_run's."""
-    cfg, metrics, whole = full_run
-    cut = RunConfig(**{**cfg.to_dict(), "out": str(tmp_path / "cut")})
-    real_atomic_write = train.atomic_write
+    """full_run's config with checkpoint "last", stopped within the joint stage (epoch 2), then at
+    its end before the planner stage (epoch 4), each time started again. Training is deterministic
+    and the interruptions change nothing (checkpoint selection neither): log, last and best
+    weights equal full_run's, bit for bit. Its plans are those of full_run's last.pt, and
+    load_model reloads the weights the run was scored with."""
+    cfg, _, whole = full_run
+    cut_dir = tmp_path / "cut"
+    cut = RunConfig(**{**cfg.to_dict(), "checkpoint": "last", "out": str(cut_dir)})
+    real_atomic_write, resumed = train.atomic_write, "resuming the training after epoch"
     for stop_after in (2, 4):
         def atomic_write_then_stop(path, write, suffix=".tmp"):
             real_atomic_write(path, write, suffix)
@@ -105,34 +106,21 @@ def test_an_interrupted_run_started_again_resumes_after_its_last_epoch_and_ends_
         with pytest.raises(Interrupted):
             run.run_experiment(cut, progress=False)
         monkeypatch.undo()
-        assert not (tmp_path / "cut" / "metrics.json").exists()
-        resumed = "resuming the training after epoch"
+        assert not (cut_dir / "metrics.json").exists()
         assert (resumed in capsys.readouterr().out) == (stop_after == 4)
-    assert run.resume_state(tmp_path / "cut", run.resume_tag(RunConfig(**{**cut.to_dict(), "seed": 1}))) is None
+    assert run.resume_state(cut_dir, run.resume_tag(RunConfig(**{**cut.to_dict(), "seed": 1}))) is None
 
-    again = run.run_experiment(cut, progress=False)
+    run.run_experiment(cut, progress=False)
     assert f"{resumed} 4 of 5" in capsys.readouterr().out
-    for name, value in metrics.items():
-        if name not in TIMINGS:
-            assert again[name] == value or (value != value and again[name] != again[name]), name
-    with np.load(whole / "per_scene.npz") as a, np.load(tmp_path / "cut" / "per_scene.npz") as b:
-        assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
-    logs = [pd.read_csv(folder / "log.csv").drop(columns="seconds") for folder in (whole, tmp_path / "cut")]
+    assert not (cut_dir / train.RESUME).exists()  # a finished run leaves none
+    logs = [pd.read_csv(folder / "log.csv").drop(columns="seconds") for folder in (whole, cut_dir)]
     pd.testing.assert_frame_equal(*logs)
-    assert not (tmp_path / "cut" / train.RESUME).exists()  # a finished run leaves no resume.pt
-
-
-def test_a_run_scored_at_its_last_epoch_is_the_same_training_scored_without_selection(full_run, tmp_path):
-    """checkpoint "last": its plans are those of full_run's own last.pt (selection changes nothing
-    in training), and load_model reloads the weights the run was scored with."""
-    cfg, _, best_dir = full_run
-    last = RunConfig(**{**cfg.to_dict(), "checkpoint": "last", "out": str(tmp_path / "last")})
-    run.run_experiment(last, progress=False)
+    assert _same_weights(whole / "last.pt", cut_dir / "last.pt") and _same_weights(whole / "best.pt", cut_dir / "best.pt")
     test = run.test_split(cfg, progress=False)
-    with np.load(tmp_path / "last" / "per_scene.npz") as z:
+    with np.load(cut_dir / "per_scene.npz") as z:
         scored = z["plan"]
-    np.testing.assert_allclose(predict_plans(run.load_model(best_dir, "last.pt")[1], test), scored, atol=1e-5)
-    np.testing.assert_allclose(predict_plans(run.load_model(tmp_path / "last")[1], test), scored, atol=1e-5)
+    np.testing.assert_allclose(predict_plans(run.load_model(whole, "last.pt")[1], test), scored, atol=1e-5)
+    np.testing.assert_allclose(predict_plans(run.load_model(cut_dir)[1], test), scored, atol=1e-5)
 
 
 @pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])
