@@ -28,7 +28,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from uniuncer_mini.evaluation.metrics import HARD_PREFIX
-from uniuncer_mini.experiment.run import score_hard_split
+from uniuncer_mini.experiment.run import resume_tag, score_hard_split
+from uniuncer_mini.experiment.train import resume_state
 from uniuncer_mini.experiment.runconfig import LEARNED_PLANNERS, RunConfig
 from uniuncer_mini.files import write_json
 from uniuncer_mini.world.config import DATASET_FORMAT, ConfigError
@@ -231,7 +232,9 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         skipped = len(runs) - len(todo)
         where = f"on {workers} workers" if client is None else \
             f"on the Dask cluster at {client.scheduler.address} ({cluster.worker_count(client)} workers)"
-        print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run {where}")
+        resuming = sum(resume_state(r.folder, resume_tag(r.config)) is not None for r in todo)
+        taken_up = f" ({resuming} taking up an interrupted training)" if resuming else ""
+        print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run{taken_up} {where}")
         failures = []
         if todo:
             prepare_worlds(todo)

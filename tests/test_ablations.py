@@ -109,10 +109,12 @@ def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cach
     before = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.json")}
     assert all(json.loads(p.read_text())["l2_avg"] > 0 for p in before)   # nothing half-written
     time.sleep(1.5)                               # let the orphaned kernel notice its parent is gone
+    resumable = any(out.glob("runs/*/resume.pt"))  # the killed run had finished an epoch
     proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "2", "--out", out], shared_cache)
     log, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, log
     assert f"{len(before)} complete already" in log
+    assert "(1 taking up an interrupted training)" in log or not resumable
     runs = sorted(out.glob("runs/*/metrics.json"))
     assert len(runs) == 2
     for p, mtime in before.items():
