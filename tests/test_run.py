@@ -184,6 +184,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"fusion_delay": -1}, "fusion_delay"),
     ({"plan_clearance": -1.0}, "plan_clearance"),
     ({"planner": "ego_mlp", "plan_clearance": 1.0}, "plan_clearance"),
+    ({"mode_score": "nearest"}, "mode_score"),
+    ({"planner": "constant_velocity", "mode_score": "safe_plan"}, "mode_score"),
     ({"fresh_noise": True}, "fresh_noise"),
     ({"fresh_noise": True, "perception": "sensor", "world": {"noise_correlation": 0.5}}, "fresh_noise"),
     ({"token_scale": True, "perception": "ground_truth"}, "token_scale"),

@@ -205,7 +205,7 @@ def _parser() -> argparse.ArgumentParser:
                         ("--fresh-noise", "instrument sensor rows: each training batch draws the sensor's noise anew")):
         p.add_argument(flag, action="store_true", default=None, help=help_)
     for name in ("gate_target", "scale_activation", "scale_evidence", "dynamic_vertices", "fusion_input", "fusion_mode", "fusion_residual", "uncertainty_source",
-                 "planner", "perception", "planner_reads", "diffusion_status", "device", "checkpoint"):
+                 "planner", "perception", "planner_reads", "diffusion_status", "device", "checkpoint", "mode_score"):
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
     p.add_argument("--b-jitter", type=float, help="instrument rows with b: s.d. of the training-time jitter of log b")

@@ -16,6 +16,7 @@ from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
 from ..models.gate import GATE_TARGETS
 from ..models.evidence import SCALE_EVIDENCE
 from ..models.laplace import SCALE_ACTIVATIONS
+from ..models.losses import MODE_SCORES
 from ..models.model import PLANNER_READS, ModelConfig
 from ..models.planner import PERCEPTION_SOURCES
 from ..world.config import ConfigError, WorldConfig
@@ -54,7 +55,7 @@ NAVHARD_PRESETS = {
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "scale_evidence": SCALE_EVIDENCE, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "fusion_residual": FUSION_RESIDUALS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
-           "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS}
+           "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS, "mode_score": MODE_SCORES}
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,10 @@ class RunConfig:
     plan_clearance: float = 0.0               # weight of a training-only term keeping the trained plan 0.5 m clear of
                                               # where the agents truly go (ours, after VAD's ego-agent constraint;
                                               # 0: imitation only, as the paper)
+    mode_score: str = "anchor"                # the mode the planner learns to score highest: "anchor": that of the anchor
+                                              # nearest the expert (the trained mode); "plan": the one whose plan is nearest
+                                              # (SparseDrive's target); "safe_plan": nearest once room it lacks to the
+                                              # agents' true futures counts (ours; models.losses)
     fresh_noise: bool = False                 # instrument "sensor" rows: every training batch draws the sensor's noise
                                               # afresh from the true b (the world's Laplace draw, anew), so a planner
                                               # cannot learn a training scene's draw by heart; tests read the stored draw
@@ -247,6 +252,8 @@ def validate(cfg: RunConfig) -> None:
         _fail("plan_clearance", f"must be in [0, 100] (a loss weight), got {cfg.plan_clearance}")
     if cfg.plan_clearance and cfg.planner not in LEARNED_PLANNERS:
         _fail("plan_clearance", f"weighs a term of the learned planners' loss; planner {cfg.planner!r} has none")
+    if cfg.mode_score != "anchor" and cfg.planner not in LEARNED_PLANNERS:
+        _fail("mode_score", f"chooses the target of the learned planners' mode scores; planner {cfg.planner!r} has none")
     if cfg.fresh_noise:
         if cfg.perception != "sensor":
             _fail("fresh_noise", f"redraws the noise of an instrument row's sensor: it needs perception 'sensor', got {cfg.perception!r}")

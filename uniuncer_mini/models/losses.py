@@ -9,7 +9,11 @@ winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode
 the velocity head is L1 in units of 10 m/s (the same in every row). With plan_clearance (ours, a
 training-only term in the spirit of VAD's ego-agent constraint) the planning loss also keeps the
 trained mode clear of where the agents truly go: imitation alone teaches a planner to discount an
-agent it cannot see well, never to give it room.
+agent it cannot see well, never to give it room. mode_score says which mode the classification
+learns to score highest (MODE_SCORES): the one of the anchor nearest the expert; the one whose
+plan is nearest (SparseDrive's PlanningTarget); or the one whose plan is nearest once each metre
+of room it lacks to where the agents truly go counts SAFETY_WEIGHT metres (ours), so the choice,
+not only the trained mode, learns to give room.
 """
 from __future__ import annotations
 
@@ -27,6 +31,8 @@ WEIGHTS = {"objectness": 1.0, "map_cls": 1.0, "map_reg": 1.0, "agent_cls": 1.0, 
            "agent_vel": 0.5, "plan_reg": 1.0, "plan_cls": 1.0}
 CLEARANCE_KEYS = ("agent_future", "agent_size", "agent_class")  # what the clearance term reads from a batch
 CLEARANCE_MARGIN = 0.5  # metres of room the clearance term asks between the ego's disks and an agent's box
+MODE_SCORES = ("anchor", "plan", "safe_plan")  # the mode the classification scores highest (module docstring)
+SAFETY_WEIGHT = 10.0  # "safe_plan": metres of distance from the expert that a metre of mean shortfall of room costs
 # the ego box (4.084 x 1.85 m) as three disks of its half width, centres along its heading
 EGO_DISK_OFFSETS = EGO_CENTRE_SHIFT + torch.tensor([-1.0, 0.0, 1.0]) * (EGO_LENGTH - EGO_WIDTH) / 2
 
@@ -60,6 +66,20 @@ def planning_target_mode(out: dict, anchors: torch.Tensor, command: torch.Tensor
     (mean L2) to the expert trajectory."""
     a = out["prior"][:, None] + anchors[command.long()]          # (B, K, 6, 2)
     return (a - future[:, None, :, :2]).norm(dim=-1).mean(-1).argmin(-1)
+
+
+def scored_mode(modes: torch.Tensor, future: torch.Tensor, mode_score: str, batch: dict) -> torch.Tensor:
+    """Index (B,) of the mode among a command's predicted modes (B, K, T, 2) that the classification
+    of mode_score "plan" or "safe_plan" learns to score highest (module docstring); no gradient."""
+    modes = modes.detach()
+    cost = (modes - future[:, None, :, :2]).norm(dim=-1).mean(-1)                       # (B, K)
+    if mode_score == "safe_plan":
+        B, K = cost.shape
+        short = clearance_shortfall(modes.flatten(0, 1), batch["agent_future"].repeat_interleave(K, 0),
+                                    batch["agent_size"].repeat_interleave(K, 0),
+                                    (batch["agent_class"] >= 0).repeat_interleave(K, 0))
+        cost = cost + SAFETY_WEIGHT * short.mean(-1).view(B, K)
+    return cost.argmin(-1)
 
 
 def trajectory_headings(traj: torch.Tensor) -> torch.Tensor:
@@ -112,27 +132,32 @@ def losses(model, out: dict, batch: dict) -> dict:
     terms["agent_vel"] = ((velocity - batch["agent_velocity"][b_i, g_i]).abs().mean() / VELOCITY_UNIT if len(b_i)
                           else velocity.sum() * 0.0)
     return ({name: WEIGHTS[name] * value for name, value in terms.items()}
-            | planning_terms(model.anchors, out, batch, model.cfg.plan_clearance))
+            | planning_terms(model.anchors, out, batch, model.cfg.plan_clearance, model.cfg.mode_score))
 
 
-def planning_terms(anchors: torch.Tensor, out: dict, batch: dict, clearance: float = 0.0) -> dict:
+def planning_terms(anchors: torch.Tensor, out: dict, batch: dict, clearance: float = 0.0,
+                   mode_score: str = "anchor") -> dict:
     """Winner-takes-all L1 on the mode of the expert's command nearest the expert, and mode
-    classification: the whole loss of a planner without perception heads; of an ensemble
-    (planner.PlannerEnsemble), the mean of its members' terms; of a cascade, the sum of its layers'.
-    clearance > 0: plus that weight times the mean clearance_shortfall of the trained mode (the
-    batch then needs agent_future, agent_size and agent_class)."""
+    classification (of that mode, or of the one mode_score names): the whole loss of a planner
+    without perception heads; of an ensemble (planner.PlannerEnsemble), the mean of its members'
+    terms; of a cascade, the sum of its layers'. clearance > 0: plus that weight times the mean
+    clearance_shortfall of the trained mode. clearance > 0 and mode_score "safe_plan" need
+    agent_future, agent_size and agent_class in the batch."""
     if "members" in out:
-        terms = [planning_terms(anchors, member, batch, clearance) for member in out["members"]]
+        terms = [planning_terms(anchors, member, batch, clearance, mode_score) for member in out["members"]]
         return {name: sum(t[name] for t in terms) / len(terms) for name in terms[0]}
     if "layers" in out:  # a cascade (diffusion.DiffusionPlanner): every layer is supervised, the terms summed
-        terms = [planning_terms(anchors, layer | {"prior": out["prior"]}, batch, clearance) for layer in out["layers"]]
+        terms = [planning_terms(anchors, layer | {"prior": out["prior"]}, batch, clearance, mode_score)
+                 for layer in out["layers"]]
         return {name: sum(t[name] for t in terms) for name in terms[0]}
     command = batch["command"].long()
     best = planning_target_mode(out, anchors, command, batch["ego_future"])
     i = torch.arange(len(command))
     chosen = out["trajectories"][i, command, best]
+    scored = best if mode_score == "anchor" else scored_mode(out["trajectories"][i, command], batch["ego_future"],
+                                                             mode_score, batch)
     terms = {"plan_reg": (chosen - batch["ego_future"][..., :2]).abs().mean(),
-             "plan_cls": F.cross_entropy(out["mode_logits"][i, command], best)}
+             "plan_cls": F.cross_entropy(out["mode_logits"][i, command], scored)}
     terms = {name: WEIGHTS[name] * value for name, value in terms.items()}
     if clearance > 0:
         terms["plan_clearance"] = clearance * clearance_shortfall(

@@ -69,6 +69,7 @@ class ModelConfig:
                                            # instrument rows: "predicted" is the true b, "constant" CONTROL_SCALE
     token_scale: bool = False          # instrument probe: b enters each token's MLP beside its vertices, no fusion module
     plan_clearance: float = 0.0        # weight of the planning loss's clearance term (losses.clearance_shortfall; 0: none)
+    mode_score: str = "anchor"         # the mode the classification scores highest (losses.MODE_SCORES)
     fresh_noise: bool = False          # instrument "sensor" rows: training draws the sensor's noise afresh (planner.redraw_sensor_noise)
     velocity_noise: float = WorldConfig.velocity_noise  # the world's (RunConfig.model_config copies it): the velocity noise fresh_noise draws
     b_jitter: float = 0.0              # instrument rows with b: training reads b x exp(N(0, b_jitter)) per vertex (planner.jitter_scale)
@@ -216,11 +217,12 @@ class PlanningModel(nn.Module):
     select_plan = staticmethod(select_plan)
 
     def planning_loss(self, out: dict, batch: dict) -> dict:
-        return planning_terms(self.anchors, out, batch, self.cfg.plan_clearance)
+        return planning_terms(self.anchors, out, batch, self.cfg.plan_clearance, self.cfg.mode_score)
 
     @property
     def planning_keys(self) -> tuple[str, ...]:
-        return (PLANNING_KEYS + (CLEARANCE_KEYS if self.cfg.plan_clearance else ())
+        needs_agents = self.cfg.plan_clearance or self.cfg.mode_score == "safe_plan"
+        return (PLANNING_KEYS + (CLEARANCE_KEYS if needs_agents else ())
                 + (REDRAW_KEYS if self.cfg.fresh_noise else ()))
 
     def loss_terms(self, out: dict, batch: dict) -> dict:
