@@ -3,12 +3,14 @@ import os
 if os.environ.get("PYTEST_XDIST_WORKER"):  # one torch thread per test process (and the kernels it starts): no oversubscription
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
 
+import fcntl
+
 import numpy as np
 import pytest
 
 from uniuncer_mini.files import write_json
 from uniuncer_mini.world.config import WorldConfig
-from uniuncer_mini.world.dataset import generate
+from uniuncer_mini.world.dataset import generate, load, save
 
 
 def pytest_collection_modifyitems(items):
@@ -17,15 +19,29 @@ def pytest_collection_modifyitems(items):
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the rest keep their order
 
 
+def _generated_once(tmp_path_factory, name: str, make) -> dict:
+    """make() for this test session, made by the first of pytest-xdist's processes to ask and read
+    from a file by the others (the folder above each process's own is the session's)."""
+    root = tmp_path_factory.getbasetemp()
+    root = root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+    path = root / f"{name}.npz"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            save(make(), path, {}, compress=False)
+        return load(path)[0]
+
+
 @pytest.fixture(scope="session")
-def world500():
+def world500(tmp_path_factory):
     """500 stage1 scenes with the default knobs, shared by the world tests."""
-    return generate(WorldConfig(), 500, seed=123, progress=False)
+    return _generated_once(tmp_path_factory, "world500", lambda: generate(WorldConfig(), 500, seed=123, progress=False))
 
 
 @pytest.fixture(scope="session")
-def hard200():
-    return generate(WorldConfig(), 200, seed=7, split="stage2", progress=False)
+def hard200(tmp_path_factory):
+    return _generated_once(tmp_path_factory, "hard200",
+                           lambda: generate(WorldConfig(), 200, seed=7, split="stage2", progress=False))
 
 
 @pytest.fixture(autouse=True)

@@ -19,15 +19,17 @@ from uniuncer_mini.world.config import ConfigError
 PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
 UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman")]
 TIMINGS = ("data_s", "train_s", "eval_s", "total_s", "fps")
+FULL_RUN = pytest.mark.xdist_group("full_run")
 
 
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
+def full_run(tmp_path_factory):  # its tests are one xdist group (FULL_RUN), so it trains in one process only
     out = tmp_path_factory.mktemp("runs") / "full"
     cfg = RunConfig(preset="smoke", s_uncer=True, d_uncer=True, uncer_gate=True, epochs=4, out=str(out))
     return cfg, run.run_experiment(cfg, progress=False), out
 
 
+@FULL_RUN
 def test_full_run_writes_a_complete_folder(full_run):
     cfg, metrics, out = full_run
     assert {p.name for p in out.iterdir()} >= {"config.json", "metrics.json", "log.csv", "last.pt", "best.pt",
@@ -43,6 +45,7 @@ def test_full_run_writes_a_complete_folder(full_run):
     assert stored["hard_test_scenes"] == 24 and "hard_fps" not in stored
 
 
+@FULL_RUN
 def test_a_run_made_before_the_hard_split_is_scored_on_it_as_a_new_run_would_be(full_run, tmp_path):
     """`ablations hard-split` on a copy stripped of its hard_ metrics and arrays gives them back, equal."""
     out = full_run[2]
@@ -66,6 +69,7 @@ def test_a_run_made_before_the_hard_split_is_scored_on_it_as_a_new_run_would_be(
         np.testing.assert_array_equal(z["hard_l2"], arrays["hard_l2"])
 
 
+@FULL_RUN
 def test_smoke_loss_decreases_and_both_stages_are_logged(full_run):
     log = pd.read_csv(full_run[2] / "log.csv")
     assert list(log["stage"]) == [1, 1, 1, 1, 2]                # 4 joint epochs, then the planner alone
@@ -86,6 +90,7 @@ def _same_weights(a, b) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@FULL_RUN
 def test_an_interrupted_run_started_again_trains_as_if_never_stopped_and_is_scored_at_its_last_epoch(
         full_run, tmp_path, monkeypatch, capsys):
     """full_run's config with checkpoint "last", stopped within the joint stage (epoch 2), then at
