@@ -86,7 +86,7 @@ class Interrupted(Exception):
 
 
 def _same_weights(a, b) -> bool:
-    a, b = (torch.load(path, weights_only=False)["model"] for path in (a, b))
+    a, b = (torch.load(path, weights_only=True)["model"] for path in (a, b))
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
@@ -105,7 +105,7 @@ def test_an_interrupted_run_started_again_trains_as_if_never_stopped_and_is_scor
     for stop_after in (2, 4):
         def atomic_write_then_stop(path, write, suffix=".tmp"):
             real_atomic_write(path, write, suffix)
-            if path.name == train.RESUME and torch.load(path, weights_only=False)["epoch"] == stop_after:
+            if path.name == train.RESUME and torch.load(path, weights_only=True)["epoch"] == stop_after:
                 raise Interrupted
         monkeypatch.setattr(train, "atomic_write", atomic_write_then_stop)
         with pytest.raises(Interrupted):

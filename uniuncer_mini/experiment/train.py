@@ -70,7 +70,7 @@ def resume_state(run_dir: Path | None, tag) -> dict | None:
     path = None if run_dir is None or tag is None else Path(run_dir) / RESUME
     if path is None or not path.exists():
         return None
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = torch.load(path, map_location="cpu", weights_only=True)
     return state if state.get("tag") == tag else None
 
 
