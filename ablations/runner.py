@@ -230,7 +230,7 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         # the learned rows (the longest) first, so the cheap ones fill the gaps
         todo.sort(key=lambda r: (r.seed, not (r.config.planner in LEARNED_PLANNERS and r.config.perception == "learned")))
         skipped = len(runs) - len(todo)
-        where = f"on {workers} workers" if client is None else \
+        where = f"on {workers} worker{'s' if workers > 1 else ''}" if client is None else \
             f"on the Dask cluster at {client.scheduler.address} ({cluster.worker_count(client)} workers)"
         resuming = sum(resume_state(r.folder, resume_tag(r.config)) is not None for r in todo)
         taken_up = f" ({resuming} taking up an interrupted training)" if resuming else ""

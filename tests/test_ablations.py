@@ -97,24 +97,22 @@ def test_sweep_end_to_end_then_resume_after_kill(tmp_path, two_rows, shared_cach
     out = tmp_path / "sweep"
     proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "1", "--out", out], shared_cache,
                    start_new_session=True)
-    first = None
+    done, interrupted = [], []
     deadline = time.time() + 240
-    while time.time() < deadline and first is None:
-        done = sorted(out.glob("runs/*/metrics.json"))
-        first = done[0] if done else None
-        time.sleep(0.5)
-    assert first is not None, "no run finished in time"
+    while time.time() < deadline and not (done and interrupted):  # one run finished, the other mid-training
+        done, interrupted = list(out.glob("runs/*/metrics.json")), list(out.glob("runs/*/resume.pt"))
+        time.sleep(0.1)
+    assert len(done) == 1 and interrupted, "no run finished with the other one past its first epoch in time"
     os.killpg(proc.pid, signal.SIGKILL)          # the runner, its worker and the kernel
     proc.wait()
     before = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.json")}
     assert all(json.loads(p.read_text())["l2_avg"] > 0 for p in before)   # nothing half-written
     time.sleep(1.5)                               # let the orphaned kernel notice its parent is gone
-    resumable = any(out.glob("runs/*/resume.pt"))  # the killed run had finished an epoch
     proc = _runner([two_rows, "--preset", "smoke", "--seeds", "0", "--workers", "2", "--out", out], shared_cache)
     log, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, log
     assert f"{len(before)} complete already" in log
-    assert "(1 taking up an interrupted training)" in log or not resumable
+    assert "(1 taking up an interrupted training)" in log
     runs = sorted(out.glob("runs/*/metrics.json"))
     assert len(runs) == 2
     for p, mtime in before.items():

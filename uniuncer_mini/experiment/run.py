@@ -113,14 +113,15 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     if not isinstance(cfg, RunConfig):
         raise ConfigError(f"run_experiment needs a RunConfig, got {type(cfg).__name__}")
     run_dir = Path(cfg.out) if cfg.out else None
+    tag, resumed = (resume_tag(cfg) if run_dir else None), None
     if run_dir is not None:
         if run_dir.exists() and not run_dir.is_dir():
             raise ConfigError(f"RunConfig.out: {run_dir} exists and is not a folder")
         run_dir.mkdir(parents=True, exist_ok=True)
-        resuming = resume_state(run_dir, resume_tag(cfg)) is not None
+        resumed = resume_state(run_dir, tag)
         # a rerun replaces the previous results, a failed one leaves none; one that takes up an
         # interrupted training keeps its log and checkpoints (train rewrites them from resume.pt)
-        for name in RESULTS if resuming else STALE + (RESUME,):
+        for name in RESULTS if resumed is not None else STALE + (RESUME,):
             (run_dir / name).unlink(missing_ok=True)
         write_json(run_dir / "config.json", cfg.to_dict())
     torch.set_num_threads(cfg.threads or int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1))
@@ -131,7 +132,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"], cfg.fusion_delay, cfg.checkpoint, resume_tag(cfg) if run_dir else None)
+                        data["planner"], cfg.fusion_delay, cfg.checkpoint, tag, resumed)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()

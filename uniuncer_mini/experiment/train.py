@@ -98,7 +98,7 @@ def _index(inputs, index):
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
           device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0,
-          checkpoint: str = "best", resume_tag=None) -> dict:
+          checkpoint: str = "best", resume_tag=None, resumed: dict | None = None) -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
@@ -109,9 +109,9 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     is added to a planner that has learned without it. Returns the history (one dict per epoch);
     with checkpoint "best" it loads the best weights (lowest validation L2, over both stages) back,
     with "last" it keeps those of the last epoch. With run_dir and resume_tag (any value that
-    equals itself only for the same experiment), every epoch ends by writing run_dir/resume.pt,
-    and a resume.pt of the same tag found there is taken up after its epoch: the outcome is the
-    same, bit for bit, as that of a training never interrupted."""
+    equals itself only for the same experiment), every epoch ends by writing run_dir/resume.pt;
+    resumed (what resume_state read from there, for the same tag) is taken up after its epoch: the
+    outcome is the same, bit for bit, as that of a training never interrupted."""
     planner_data = train_data if planner_data is None else planner_data
     bs = schedule["batch_size"]
     epochs, planner_epochs = schedule["epochs"], schedule.get("planner_epochs", 0)
@@ -119,7 +119,6 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     log = {"history": [], "best": float("inf"), "best_state": None, "step": 0}
     total = epochs * -(-len(train_data["raster"]) // bs) + planner_epochs * -(-len(planner_data["raster"]) // bs)
     bar = tqdm(total=total, desc="train", unit="step", disable=not progress, mininterval=2.0)
-    resumed = resume_state(run_dir, resume_tag)
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         log.update(resumed["log"])
