@@ -232,7 +232,7 @@ def run_sweep(grid: Grid, runs: list[Run], out: Path, workers: int, sweep_info: 
         skipped = len(runs) - len(todo)
         where = f"on {workers} worker{'s' if workers > 1 else ''}" if client is None else \
             f"on the Dask cluster at {client.scheduler.address} ({cluster.worker_count(client)} workers)"
-        resuming = sum(resume_state(r.folder, resume_tag(r.config)) is not None for r in todo)
+        resuming = sum(resume_state(r.folder, resume_tag(r.config), mmap=True) is not None for r in todo)
         taken_up = f" ({resuming} taking up an interrupted training)" if resuming else ""
         print(f"{grid.name}: {len(runs)} runs, {skipped} complete already, {len(todo)} to run{taken_up} {where}")
         failures = []

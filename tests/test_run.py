@@ -168,6 +168,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"checkpoint": "final"}, "checkpoint"),
     ({"b_jitter": -0.1, "perception": "sensor", "token_scale": True}, "b_jitter"),
     ({"b_jitter": 0.3, "perception": "sensor"}, "b_jitter"),
+    ({"b_lr_scale": 0.0, "perception": "sensor", "d_uncer": True}, "b_lr_scale"),
+    ({"b_lr_scale": 0.1}, "b_lr_scale"),
     ({"epochs": 0}, "epochs"),
     ({"preset": "huge"}, "preset"),
     ({"gate_target": "space"}, "gate_target"),
@@ -267,3 +269,47 @@ def test_the_way_in_for_b_stays_the_identity_until_its_delay_then_learns(way_in,
         assert all(torch.equal(x, y) for x, y in zip(b, initial["b"]))
         assert not torch.equal(ego_query, initial["ego_query"])
     assert not all(torch.equal(x, y) for x, y in zip(snapshots[2][0], initial["b"]))
+
+
+def test_b_lr_scale_gives_the_way_in_for_b_its_own_learning_rate(monkeypatch):
+    """b_lr_scale 0.1: in both stages the optimiser holds the fusion modules' parameters, and only
+    them, in a second group whose learning rate is 0.1 x the rest's at every step of the one-cycle
+    schedule (torch's OneCycleLR per group); at 1 there is one group, as before the option."""
+    from uniuncer_mini.experiment import train as train_module
+    from uniuncer_mini.models.fusion import UncertaintyFusion
+    seen, end_epoch = [], train_module._end_epoch
+
+    def record(model, log, stage, scheduler, *args):
+        fusion = {id(p) for m in model.modules() if isinstance(m, UncertaintyFusion) for p in m.parameters()}
+        groups = scheduler.optimizer.param_groups
+        seen.append((stage, scheduler.get_last_lr(), [{id(p) for p in g["params"]} for g in groups], fusion))
+        return end_epoch(model, log, stage, scheduler, *args)
+    monkeypatch.setattr(train_module, "_end_epoch", record)
+    for scale in (0.1, 1.0):
+        seen.clear()
+        run.run_experiment(RunConfig(preset="smoke", perception="sensor", d_uncer=True, epochs=1, planner_epochs=2,
+                                     b_lr_scale=scale), progress=False)
+        assert [s[0] for s in seen] == [1, 2, 2]
+        for _, lrs, groups, fusion in seen:
+            if scale == 1.0:
+                assert len(lrs) == 1
+                continue
+            assert lrs[1] == pytest.approx(0.1 * lrs[0]) and lrs[0] > 0
+            assert groups[1] == fusion and not groups[0] & fusion
+
+
+def test_the_resume_tag_holds_only_the_fields_set_away_from_their_defaults(tmp_path):
+    """A field added to RunConfig with a default leaves the tag of every config from before it
+    as it was, so an interrupted training written before is still taken up; a field set away from
+    its default still tells two experiments apart. The runner's cheap check (the tensors mapped,
+    not read) finds the same state."""
+    cfg = RunConfig(preset="smoke", perception="sensor", d_uncer=True, out=str(tmp_path))
+    assert run.resume_tag(cfg) == {"preset": "smoke", "perception": "sensor", "d_uncer": True, "out": str(tmp_path),
+                                   "dataset_format": run.DATASET_FORMAT}
+    assert run.resume_tag(RunConfig(**{**cfg.to_dict(), "b_lr_scale": 0.5})) != run.resume_tag(cfg)
+    weights = torch.arange(6.0)
+    torch.save({"tag": run.resume_tag(cfg), "model": {"w": weights}}, tmp_path / train.RESUME)
+    for mmap in (False, True):
+        state = train.resume_state(tmp_path, run.resume_tag(cfg), mmap=mmap)
+        assert torch.equal(state["model"]["w"], weights)
+    assert train.resume_state(tmp_path, run.resume_tag(RunConfig(**{**cfg.to_dict(), "seed": 1})), mmap=True) is None

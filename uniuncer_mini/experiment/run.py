@@ -132,7 +132,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"], cfg.fusion_delay, cfg.checkpoint, tag, resumed)
+                        data["planner"], cfg.fusion_delay, cfg.checkpoint, tag, resumed, cfg.b_lr_scale)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
@@ -152,8 +152,10 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
 
 def resume_tag(cfg: RunConfig) -> dict:
     """What an interrupted run's resume.pt must match to be taken up: the same config in the same
-    dataset format."""
-    return cfg.to_dict() | {"dataset_format": DATASET_FORMAT}
+    dataset format. Only the fields set away from their defaults count, so a field added to
+    RunConfig later (with a default that keeps what came before) does not orphan a resume.pt."""
+    defaults = RunConfig().to_dict()
+    return {k: v for k, v in cfg.to_dict().items() if v != defaults[k]} | {"dataset_format": DATASET_FORMAT}
 
 
 def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dict, dict]:
@@ -210,6 +212,7 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--" + name.replace("_", "-"), choices=CHOICES[name])
     p.add_argument("--gate-bias", type=float)
     p.add_argument("--b-jitter", type=float, help="instrument rows with b: s.d. of the training-time jitter of log b")
+    p.add_argument("--b-lr-scale", type=float, help="learning rate of the ways in for b, as a multiple of --lr")
     for name in ("data_seed", "threads", "modes", "planner_ensemble", "fusion_delay", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
                  "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)

@@ -81,6 +81,9 @@ class RunConfig:
     fusion_delay: int = 0                     # planner epochs the way in for b (fusion module, token_scale) waits,
                                               # frozen at the identity (a fusion needs fusion_residual "zero_init");
                                               # frozen in the first stage too
+    b_lr_scale: float = 1.0                   # learning rate of the way in for b (fusion modules, token_scale) as a
+                                              # multiple of lr (ours: a probe of whether the module's noisy steps cost
+                                              # the planner its fit; 1: the same as the rest)
     gate_bias: float = 0.0                    # initial bias of the gate projection (code: 1.0, gate starts ~0.73)
     token_scale: bool = False                 # a probe of the instrument rows: each token's MLP reads its vertices'
                                               # true log b beside their positions (b with no fusion module),
@@ -266,6 +269,10 @@ def validate(cfg: RunConfig) -> None:
     if cfg.b_jitter and not (cfg.perception == "sensor" and (cfg.s_uncer or cfg.d_uncer or cfg.token_scale)):
         _fail("b_jitter", "jitters the true b an instrument row reads: it needs perception 'sensor' with s_uncer, d_uncer "
                           "or token_scale")
+    if not 0 < cfg.b_lr_scale <= 10:
+        _fail("b_lr_scale", f"must be in (0, 10] (a multiple of lr), got {cfg.b_lr_scale}")
+    if cfg.b_lr_scale != 1 and not (cfg.s_uncer or cfg.d_uncer or cfg.token_scale):
+        _fail("b_lr_scale", "sets the learning rate of the way in for b: it needs s_uncer, d_uncer or token_scale")
     if cfg.fusion_delay < 0:
         _fail("fusion_delay", f"must be >= 0, got {cfg.fusion_delay}")
     if cfg.fusion_delay:

@@ -64,13 +64,14 @@ def _save(path: Path, model, epoch: int, val_l2: float):
     atomic_write(path, lambda tmp: torch.save({"model": model.state_dict(), "epoch": epoch, "val_l2": val_l2}, tmp))
 
 
-def resume_state(run_dir: Path | None, tag) -> dict | None:
+def resume_state(run_dir: Path | None, tag, mmap: bool = False) -> dict | None:
     """The state run_dir/resume.pt holds if it was written by a training tagged `tag` (None: no
-    resuming), else None."""
+    resuming), else None. mmap: map the tensors instead of reading them (cheap, to check the tag
+    only; never train on such a state)."""
     path = None if run_dir is None or tag is None else Path(run_dir) / RESUME
     if path is None or not path.exists():
         return None
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     return state if state.get("tag") == tag else None
 
 
@@ -98,7 +99,7 @@ def _index(inputs, index):
 
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
           device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0,
-          checkpoint: str = "best", resume_tag=None, resumed: dict | None = None) -> dict:
+          checkpoint: str = "best", resume_tag=None, resumed: dict | None = None, b_lr_scale: float = 1.0) -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
@@ -106,7 +107,8 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     planner can see more scenes). With fusion_delay > 0 the ways in for b (fusion modules,
     token_scale's ScaleInput) stay frozen through the first stage and the first fusion_delay
     planner epochs (a fusion with residual "zero_init" and ScaleInput start as the identity), so b
-    is added to a planner that has learned without it. Returns the history (one dict per epoch);
+    is added to a planner that has learned without it. b_lr_scale multiplies the learning rate of
+    those ways in for b (1: the same as the rest). Returns the history (one dict per epoch);
     with checkpoint "best" it loads the best weights (lowest validation L2, over both stages) back,
     with "last" it keeps those of the last epoch. With run_dir and resume_tag (any value that
     equals itself only for the same experiment), every epoch ends by writing run_dir/resume.pt;
@@ -142,8 +144,9 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
         if done == n_epochs:
             return
         steps_per_epoch = -(-n // bs)
-        optimiser = torch.optim.AdamW(parameters, lr=schedule["lr"], weight_decay=1e-2)
-        scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=schedule["lr"],
+        groups, max_lr = _parameter_groups(parameters, b_pathway, schedule["lr"], b_lr_scale)
+        optimiser = torch.optim.AdamW(groups, lr=schedule["lr"], weight_decay=1e-2)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=max_lr,
                                                         total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
         if done:
             optimiser.load_state_dict(resumed["optimiser"])
@@ -193,6 +196,18 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     if checkpoint == "best":
         model.load_state_dict(log["best_state"])
     return {"history": log["history"], "best_val_l2_avg": log["best"], "steps": log["step"]}
+
+
+def _parameter_groups(parameters: list, b_pathway: list, lr: float, b_lr_scale: float):
+    """AdamW's parameter groups and their peak learning rates: one group, or, with b_lr_scale != 1,
+    the ways in for b in a second group at b_lr_scale x lr. AdamW moves every parameter by about
+    its learning rate a step whatever its gradient's size, so a module whose gradients are mostly
+    noise moves the tokens the planner reads as far as one whose gradients carry a signal."""
+    b_ids = {id(p) for p in b_pathway}
+    rest, ways_in = [p for p in parameters if id(p) not in b_ids], [p for p in parameters if id(p) in b_ids]
+    if b_lr_scale == 1 or not ways_in:
+        return parameters, lr
+    return [{"params": rest}, {"params": ways_in}], [lr, lr * b_lr_scale]
 
 
 def _end_epoch(model, log, stage, scheduler, sums, steps_per_epoch, val_data, device, run_dir, t0):
