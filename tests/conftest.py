@@ -4,6 +4,8 @@ if os.environ.get("PYTEST_XDIST_WORKER"):  # one torch thread per test process (
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
 
 import fcntl
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +24,7 @@ def pytest_collection_modifyitems(items):
 def _generated_once(tmp_path_factory, name: str, make) -> dict:
     """make() for this test session, made by the first of pytest-xdist's processes to ask and read
     from a file by the others (the folder above each process's own is the session's)."""
-    root = tmp_path_factory.getbasetemp()
-    root = root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+    root = _session_root(tmp_path_factory)
     path = root / f"{name}.npz"
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -44,9 +45,43 @@ def hard200(tmp_path_factory):
                            lambda: generate(WorldConfig(), 200, seed=7, split="stage2", progress=False))
 
 
+def _session_root(tmp_path_factory) -> Path:
+    """The folder every pytest-xdist process of this session shares (the one above its own)."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+@pytest.fixture(scope="session")
+def smoke_world(tmp_path_factory) -> Path:
+    """A world cache holding the smoke preset's scenes (default knobs, data seed 0), made once per
+    test session: most tests that run an experiment use exactly these, and making them costs
+    seconds each time."""
+    from uniuncer_mini.experiment.run import datasets
+    from uniuncer_mini.experiment.runconfig import RunConfig
+    folder = _session_root(tmp_path_factory) / "smoke_world"
+    with open(folder.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (folder / "complete").exists():
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setenv("UNIUNCER_CACHE", str(folder))
+                datasets(RunConfig(preset="smoke"), progress=False)
+            (folder / "complete").touch()
+    return folder
+
+
+def copy_smoke_world(smoke_world: Path, cache: Path) -> Path:
+    """cache, holding a copy of the smoke preset's scenes (a copy: a test may damage its own)."""
+    cache.mkdir(parents=True, exist_ok=True)
+    for path in smoke_world.glob("*.npz"):
+        shutil.copyfile(path, cache / path.name)
+    return cache
+
+
 @pytest.fixture(autouse=True)
-def _isolated_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("UNIUNCER_CACHE", str(tmp_path / "cache"))
+def _isolated_cache(tmp_path_factory, monkeypatch, smoke_world):
+    """Each test its own world cache (beside tmp_path, which stays empty), starting with the smoke
+    preset's scenes."""
+    monkeypatch.setenv("UNIUNCER_CACHE", str(copy_smoke_world(smoke_world, tmp_path_factory.mktemp("cache"))))
     np.seterr(all="warn")
 
 

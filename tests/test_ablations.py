@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import copy_smoke_world
 
 from ablations import __main__ as cli
 from ablations.grid import GridError, available, load_grid
@@ -30,6 +31,26 @@ paper_row = "+D-Uncer"
 d_uncer = true
 """
 
+# rows without perception to train: the runner's notebook 03 takes seconds for each
+PERCEPTION_FREE_ROWS = """title = "rows without perception"
+paper = "tab4_nuscenes_ablation.csv"
+[[rows]]
+name = "constant_velocity"
+label = "Constant velocity"
+planner = "constant_velocity"
+[[rows]]
+name = "ego_mlp"
+label = "Ego-status MLP"
+planner = "ego_mlp"
+"""
+
+
+@pytest.fixture
+def perception_free_rows(tmp_path):
+    path = tmp_path / "perception_free_rows.toml"
+    path.write_text(PERCEPTION_FREE_ROWS)
+    return path
+
 
 @pytest.fixture
 def two_rows(tmp_path):
@@ -39,8 +60,8 @@ def two_rows(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def shared_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")
+def shared_cache(tmp_path_factory, smoke_world):
+    return copy_smoke_world(smoke_world, tmp_path_factory.mktemp("cache"))
 
 
 def _runner(args, cache, **kwargs):
@@ -142,12 +163,12 @@ def _decoy_python3_kernel(folder: Path) -> Path:
     return folder
 
 
-def test_a_failing_run_is_reported_while_the_others_finish(tmp_path, two_rows, shared_cache, monkeypatch, capsys):
+def test_a_failing_run_is_reported_while_the_others_finish(tmp_path, perception_free_rows, shared_cache, monkeypatch, capsys):
     """...and the runs use this interpreter's kernel even where a decoy "python3" kernelspec comes
     first on JUPYTER_PATH."""
     monkeypatch.setenv("UNIUNCER_CACHE", str(shared_cache))
     monkeypatch.setenv("JUPYTER_PATH", str(_decoy_python3_kernel(tmp_path / "decoy")))
-    grid = load_grid(str(two_rows))
+    grid = load_grid(str(perception_free_rows))
     out = tmp_path / "sweep"
     good, bad = plan_runs(grid, "smoke", [0], out)
     bad = BadParameterRun(**{f.name: getattr(bad, f.name) for f in dataclasses.fields(Run)})
@@ -155,7 +176,7 @@ def test_a_failing_run_is_reported_while_the_others_finish(tmp_path, two_rows, s
     assert [f["run_id"] for f in failures] == [bad.run_id]
     assert "s_uncer" in failures[0]["error"] and Path(failures[0]["notebook"]).exists()
     assert is_complete(good) and not (bad.folder / "metrics.json").exists()
-    assert "FAILED d_uncer__seed0" in capsys.readouterr().out
+    assert "FAILED ego_mlp__seed0" in capsys.readouterr().out
 
 
 def test_a_second_runner_is_refused(tmp_path, two_rows, capsys):
@@ -166,7 +187,7 @@ def test_a_second_runner_is_refused(tmp_path, two_rows, capsys):
     assert not (out / "runs").exists()
 
 
-def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path, two_rows, shared_cache, monkeypatch):
+def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path, perception_free_rows, shared_cache, monkeypatch):
     import jupytext
 
     from ablations import runner
@@ -176,7 +197,7 @@ def test_a_notebook_failing_after_its_metrics_leaves_the_run_incomplete(tmp_path
     failing = tmp_path / "failing.py"
     jupytext.write(notebook, failing, fmt="py:percent")
     monkeypatch.setattr(runner, "NOTEBOOK", failing)
-    grid = load_grid(str(two_rows))
+    grid = load_grid(str(perception_free_rows))
     run = plan_runs(grid, "smoke", [0], tmp_path / "sweep")[0]
     failures = run_sweep(grid, [run], tmp_path / "sweep", workers=1, sweep_info={"preset": "smoke", "seeds": [0]})
     assert "a cell after the run" in failures[0]["error"]

@@ -71,7 +71,7 @@ def test_bad_input_gives_one_line_and_exit_2(files, capsys):
 def test_an_unreadable_world_cache_entry_is_regenerated_saying_so(capsys):
     cfg = WorldConfig()
     first = world.dataset(cfg, 3, 0, progress=False)
-    path, = world.cache_dir().glob("*.npz")
+    path, = world.cache_dir().glob(f"*_{cfg.cache_key(0, 'stage1', 3)}.npz")
     path.write_bytes(path.read_bytes()[:200])                # truncated: a zipfile.BadZipFile
     with pytest.raises(zipfile.BadZipFile):
         world.load(path)

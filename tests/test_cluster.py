@@ -34,7 +34,7 @@ def _wait_for(condition, seconds, what):
 def dask_cluster(tmp_path):
     """(scheduler address, [worker processes], env): a scheduler and two one-thread workers
     without nannies (a killed worker stays dead), all on 127.0.0.1."""
-    env = {**os.environ, "UNIUNCER_CACHE": str(tmp_path / "cache")}
+    env = dict(os.environ)  # the test's own world cache (UNIUNCER_CACHE)
     log = open(tmp_path / "dask.log", "w")
     scheduler_file = tmp_path / "scheduler.json"
     procs = [_start([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0",

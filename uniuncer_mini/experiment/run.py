@@ -131,8 +131,9 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     model, summary = build_model(cfg, data["train"]).to(cfg.device), {}
     if any(p.requires_grad for p in model.parameters()):
-        summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir, cfg.device, progress,
-                        data["planner"], cfg.fusion_delay, cfg.checkpoint, tag, resumed, cfg.b_lr_scale)
+        summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir=run_dir, device=cfg.device,
+                        progress=progress, planner_data=data["planner"], fusion_delay=cfg.fusion_delay,
+                        checkpoint=cfg.checkpoint, resume_tag=tag, resumed=resumed, b_lr_scale=cfg.b_lr_scale)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()
