@@ -41,7 +41,7 @@ def test_vertex_patches_are_the_raster_pixels_around_each_vertex():
 def test_the_readers_start_as_the_papers_heads():
     """Zero-initialised, the readers move no map vertex and change no b: the model's perception
     is what the same weights give without them (the paper's heads)."""
-    scenes = generate(CFG, 4, seed=3, progress=False)
+    scenes = generate(CFG, 8, seed=3, progress=False)   # at least 6: the planner's 6 anchors
     torch.manual_seed(0)
     model = MiniSparseDrive(ModelConfig(s_uncer=True, d_uncer=True, scale_evidence="patch", map_refine=True),
                             planning_anchors(scenes, 6, 0)).eval()

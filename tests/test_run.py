@@ -197,6 +197,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"fresh_noise": True, "perception": "sensor", "world": {"noise_correlation": 0.5}}, "fresh_noise"),
     ({"token_scale": True, "perception": "ground_truth"}, "token_scale"),
     ({"planner_ensemble": 0}, "planner_ensemble"),
+    ({"train_scenes": 5}, "train_scenes"),                              # fewer than the 6 anchors
+    ({"planner": "diffusiondrive", "train_scenes": 19}, "train_scenes"),  # fewer than its 20
     ({"planner": "ego_mlp", "planner_ensemble": 2}, "planner_ensemble"),
     ({"planner": "diffusiondrive", "s_uncer": True}, "s_uncer"),
     ({"planner": "diffusiondrive", "uncer_gate": True, "gate_target": "ego"}, "gate_target"),

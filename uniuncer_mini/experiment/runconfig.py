@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
 from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
 from ..models.gate import GATE_TARGETS
+from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
 from ..models.evidence import SCALE_EVIDENCE
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.losses import MODE_SCORES
@@ -217,6 +218,10 @@ def validate(cfg: RunConfig) -> None:
     for name in ("modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
         if getattr(cfg, name) is not None and getattr(cfg, name) < 1:  # modes, planner_ensemble: never None
             _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
+    anchors = DIFFUSION_ANCHORS if cfg.planner == "diffusiondrive" else cfg.modes
+    if cfg.planner in LEARNED_PLANNERS and cfg.resolved("train_scenes") < anchors:
+        _fail("train_scenes", f"the planner's {anchors} anchors are k-means of the training scenes' expert "
+                              f"plans: needs at least {anchors}, got {cfg.resolved('train_scenes')}")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:

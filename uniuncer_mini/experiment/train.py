@@ -32,6 +32,13 @@ def expert_departures(data: dict) -> np.ndarray:
     return residual.reshape(len(residual), -1).astype(np.float64)
 
 
+def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k centroids of points; fewer points than k would leave clusters empty (NaN-seeded anchors)."""
+    if len(points) < k:
+        raise ValueError(f"{k} planning anchors need at least {k} training scenes, got {len(points)}")
+    return kmeans2(points, k, minit="++", seed=rng)[0]
+
+
 def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     """(3, k, T, 2) anchors (T: the experts' waypoints): k-means, per command, of the experts'
     departures (all scenes for a command with fewer than k of them)."""
@@ -42,8 +49,7 @@ def planning_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
         trajs = departures[data["command"] == c]
         if len(trajs) < k:
             trajs = departures
-        centroids, _ = kmeans2(trajs, k, minit="++", seed=rng)
-        out.append(centroids.reshape(k, -1, 2))
+        out.append(_kmeans(trajs, k, rng).reshape(k, -1, 2))
     return torch.tensor(np.stack(out), dtype=torch.float32)
 
 
@@ -51,7 +57,7 @@ def trajectory_anchors(data: dict, k: int, seed: int) -> torch.Tensor:
     """(3, k, T, 2) anchors of a planner that denoises whole trajectories (diffusion.DiffusionPlanner):
     k-means of all the experts' departures, the same k for every command (DiffusionDrive has one
     anchor set; the command reaches it through the ego status)."""
-    centroids, _ = kmeans2(expert_departures(data), k, minit="++", seed=np.random.default_rng(seed))
+    centroids = _kmeans(expert_departures(data), k, np.random.default_rng(seed))
     anchors = torch.tensor(centroids.reshape(k, -1, 2), dtype=torch.float32)
     return anchors.expand(len(COMMANDS), -1, -1, -1).clone()
 
