@@ -28,7 +28,6 @@ from ..evaluation.metrics import HARD_PREFIX
 from ..evaluation.navhard import training_frames
 from ..files import atomic_write, write_json
 from ..models.baselines import ConstantVelocity, EgoMLP
-from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
 from ..models.losses import NonFiniteLoss
 from ..models.model import InstrumentPlanner, MiniSparseDrive
 from ..world.config import DATASET_FORMAT, ConfigError
@@ -87,9 +86,9 @@ def build_model(cfg: RunConfig, train_data: dict | None = None, anchors: torch.T
     if cfg.planner == "ego_mlp":
         return EgoMLP(horizon=cfg.horizon)
     if anchors is None and cfg.planner == "diffusiondrive":
-        anchors = trajectory_anchors(train_data, DIFFUSION_ANCHORS, cfg.seed)
+        anchors = trajectory_anchors(train_data, cfg.anchors, cfg.seed)
     elif anchors is None:
-        anchors = planning_anchors(train_data, cfg.model_config().modes, cfg.seed)
+        anchors = planning_anchors(train_data, cfg.anchors, cfg.seed)
     perception_model = MiniSparseDrive if cfg.perception == "learned" else InstrumentPlanner
     return perception_model(cfg.model_config(), anchors)
 

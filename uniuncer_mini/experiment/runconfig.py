@@ -12,10 +12,10 @@ import typing
 from dataclasses import dataclass, field
 
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
-from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
-from ..models.gate import GATE_TARGETS
 from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
 from ..models.evidence import SCALE_EVIDENCE
+from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
+from ..models.gate import GATE_TARGETS
 from ..models.laplace import SCALE_ACTIVATIONS
 from ..models.losses import MODE_SCORES
 from ..models.model import PLANNER_READS, ModelConfig
@@ -157,6 +157,12 @@ class RunConfig:
         """Waypoints of a plan at 2 Hz: 6 (3 s) open loop, 8 (4 s) on the two-stage benchmark."""
         return NAVHARD_FUTURE if self.benchmark == "navhard" else N_FUT
 
+    @property
+    def anchors(self) -> int:
+        """Planning anchors of a learned planner, k-means of the training scenes' expert plans:
+        DiffusionDrive's trajectory anchors, else one per mode."""
+        return DIFFUSION_ANCHORS if self.planner == "diffusiondrive" else self.modes
+
     def model_config(self) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(ModelConfig)}
         return ModelConfig(**{k: v for k, v in self.to_dict().items() if k in names},
@@ -218,10 +224,9 @@ def validate(cfg: RunConfig) -> None:
     for name in ("modes", "planner_ensemble", "train_scenes", "planner_scenes", "val_scenes", "test_scenes", "epochs", "batch_size"):
         if getattr(cfg, name) is not None and getattr(cfg, name) < 1:  # modes, planner_ensemble: never None
             _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
-    anchors = DIFFUSION_ANCHORS if cfg.planner == "diffusiondrive" else cfg.modes
-    if cfg.planner in LEARNED_PLANNERS and cfg.resolved("train_scenes") < anchors:
-        _fail("train_scenes", f"the planner's {anchors} anchors are k-means of the training scenes' expert "
-                              f"plans: needs at least {anchors}, got {cfg.resolved('train_scenes')}")
+    if cfg.planner in LEARNED_PLANNERS and cfg.resolved("train_scenes") < cfg.anchors:
+        _fail("train_scenes", f"the planner's {cfg.anchors} anchors are k-means of the training scenes' expert "
+                              f"plans: needs at least {cfg.anchors}, got {cfg.resolved('train_scenes')}")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:
