@@ -1,7 +1,8 @@
 """Grid files: `ablations/grids/<name>.toml`, rows in the paper's order.
 
 A grid has a `title`, optionally the `paper` table it mirrors (a csv in results/paper/), the
-`benchmark` every row is scored on (RunConfig.benchmark, default "open_loop"), and
+`benchmark` every row is scored on (RunConfig.benchmark, default "open_loop"), optionally
+`[defaults]`, RunConfig fields every row starts from (a row's own value wins), and
 `[[rows]]`, each with a `name` (the run folder's prefix), a `label`, optionally the `paper_row` it
 stands for, `context = true` for reference rows, optionally `versus = "<row name>"` (the tables
 add this row's change against that one), and the RunConfig fields it sets. The first non-context
@@ -22,7 +23,7 @@ from uniuncer_mini.world.config import ConfigError
 GRIDS = Path(__file__).resolve().parent / "grids"
 ROW_KEYS = {"name", "label", "paper_row", "context", "versus"}
 SWEEP_FIELDS = {"seed", "preset", "out", "threads"}  # set by the runner, not by a row
-GRID_KEYS = {"title", "paper", "benchmark", "rows"}
+GRID_KEYS = {"title", "paper", "benchmark", "defaults", "rows"}
 
 
 class GridError(ConfigError):
@@ -90,6 +91,14 @@ def load_grid(name_or_path: str) -> Grid:
     benchmark = {"benchmark": raw["benchmark"]} if "benchmark" in raw else {}
     if benchmark and raw["benchmark"] not in BENCHMARKS:
         raise GridError(f"{path}: key 'benchmark' must be one of {BENCHMARKS}, got {raw['benchmark']!r}")
+    defaults = raw.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise GridError(f"{path}: key 'defaults' must be a table of RunConfig fields ([defaults])")
+    for key in sorted(defaults):
+        if key in SWEEP_FIELDS | {"benchmark"}:
+            raise GridError(f"{path}: [defaults]: key {key!r} is not a row's to set (the runner's, or the grid's own)")
+        if key not in fields:
+            raise GridError(f"{path}: [defaults]: unknown key {key!r} (it holds RunConfig fields)")
     parsed, names = [], set()
     for i, row in enumerate(rows, 1):
         where = f"{path}: row {i}" + (f" ({row.get('name')!r})" if isinstance(row.get("name"), str) else "")
@@ -106,7 +115,7 @@ def load_grid(name_or_path: str) -> Grid:
                 raise GridError(f"{where}: unknown key {key!r} (a row has {sorted(ROW_KEYS)} and RunConfig fields)")
         if "benchmark" in row:
             raise GridError(f"{where}: key 'benchmark' is the grid's (one for every row), not a row's")
-        config = {k: v for k, v in row.items() if k not in ROW_KEYS} | benchmark
+        config = defaults | {k: v for k, v in row.items() if k not in ROW_KEYS} | benchmark
         try:
             RunConfig.from_dict(config)
         except ConfigError as err:

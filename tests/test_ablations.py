@@ -83,6 +83,15 @@ def test_the_shipped_grids_load():
     assert dd.baseline.name == "diffusiondrive" and {r.config.get("planner") for r in dd.rows if not r.context} == {"diffusiondrive"}
 
 
+def test_grid_defaults_are_every_row_s_start_and_a_row_s_own_value_wins(tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text('title = "t"\n[defaults]\nplanner_ensemble = 3\ns_uncer = true\n'
+                    '[[rows]]\nname = "a"\n[[rows]]\nname = "b"\ns_uncer = false\nd_uncer = true\n')
+    a, b = load_grid(str(path)).rows
+    assert a.config == {"planner_ensemble": 3, "s_uncer": True}
+    assert b.config == {"planner_ensemble": 3, "s_uncer": False, "d_uncer": True}
+
+
 @pytest.mark.parametrize("text, message", [
     ('title = "t"\n[[rows]]\nname = "a"\ncolour = "red"\n', "row 1 ('a'): unknown key 'colour'"),
     ('title = "t"\n[[rows]]\nname = "a"\ns_uncer = "yes"\n', "row 1 ('a'): RunConfig.s_uncer"),
@@ -93,6 +102,10 @@ def test_the_shipped_grids_load():
     ('title = \n', "not valid TOML"),
     ('title = "t"\nbenchmark = "carla"\n[[rows]]\nname = "a"\n', "key 'benchmark' must be one of"),
     ('title = "t"\n[[rows]]\nname = "a"\nbenchmark = "navhard"\n', "key 'benchmark' is the grid's"),
+    ('title = "t"\ndefaults = 3\n[[rows]]\nname = "a"\n', "key 'defaults' must be a table"),
+    ('title = "t"\n[defaults]\ncolour = "red"\n[[rows]]\nname = "a"\n', "[defaults]: unknown key 'colour'"),
+    ('title = "t"\n[defaults]\nseed = 1\n[[rows]]\nname = "a"\n', "[defaults]: key 'seed' is not a row's"),
+    ('title = "t"\n[defaults]\ns_uncer = "yes"\n[[rows]]\nname = "a"\n', "row 1 ('a'): RunConfig.s_uncer"),
 ])
 def test_malformed_grid_names_file_row_and_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"
