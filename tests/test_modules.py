@@ -114,6 +114,38 @@ def test_fusion_shapes_and_attention(fusion_input):
     assert not torch.allclose(out, fusion("map", q, mu, b * 3))
 
 
+@pytest.mark.parametrize("residual", ["norm", "zero_init"])
+@pytest.mark.parametrize("fusion_input", ["vertices", "scale"])
+@pytest.mark.parametrize("batch", [1, 3])
+def test_both_branches_in_one_call_equal_the_module_branch_by_branch(residual, fusion_input, batch):
+    """fuse without gradients (one call over both branches, padded to the longer one) gives what
+    forward gives per branch, with masked keys, a branch with no keys at all, and branches of
+    different lengths and vertex counts, also after the weights change in place; with gradients
+    fuse is forward per branch."""
+    torch.manual_seed(0)
+    fusion = UncertaintyFusion(16, ("map", "agent"), heads=4, fusion_input=fusion_input, residual=residual)
+    for combine, norm in zip(fusion.combine.values(), fusion.norm.values()):
+        torch.nn.init.normal_(combine.out.weight)         # zero_init starts at zero: make the output count
+        if residual == "norm":
+            torch.nn.init.normal_(norm.weight)
+            torch.nn.init.normal_(norm.bias)
+    inputs = {"map": (torch.randn(batch, 6, 16), torch.randn(batch, 6, 20, 2) * 10, torch.rand(batch, 6, 20, 2) + 0.05,
+                      torch.rand(batch, 6) > 0.4),
+              "agent": (torch.randn(batch, 4, 16), torch.randn(batch, 4, 5, 2) * 10, torch.rand(batch, 4, 5, 2) + 0.05,
+                        torch.zeros(batch, 4, dtype=torch.bool))}
+    for step in range(2):  # the second time after an in-place update, which the stacked weights must follow
+        if step:
+            with torch.no_grad():
+                fusion.combine["map"].key_value.weight.mul_(2)
+        branch_by_branch = {name: fusion(name, *args) for name, args in inputs.items()}
+        with torch.no_grad():
+            merged = fusion.fuse(inputs)
+        for name, out in branch_by_branch.items():
+            torch.testing.assert_close(merged[name], out.detach(), rtol=1e-5, atol=1e-5)
+    for name, out in fusion.fuse(inputs).items():
+        assert out.requires_grad and torch.equal(out, branch_by_branch[name])
+
+
 def test_uncertainty_encoder_is_pointnet_relu_then_max_in_values_and_gradients():
     """Uncer_enc as PointNet writes it, ReLU on every vertex then max over the element's vertices,
     equals ours (max, then ReLU) bit for bit, forward and backward, ties between duplicated
@@ -239,12 +271,12 @@ def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
     model = _model(scenes, s_uncer=True, d_uncer=True, uncertainty_source="oracle")
     batch = to_batch(scenes, slice(0, 2))
     seen = {}
-    original = model.planner.fusion.forward
+    original = model.planner.fusion.fuse
 
-    def spy(branch, q, mu, b, keep=None):
-        seen[branch] = b
-        return original(branch, q, mu, b, keep)
-    monkeypatch.setattr(model.planner.fusion, "forward", spy)
+    def spy(inputs):
+        seen.update({branch: b for branch, (q, mu, b, keep) in inputs.items()})
+        return original(inputs)
+    monkeypatch.setattr(model.planner.fusion, "fuse", spy)
     with torch.no_grad():
         out = model(batch)
     for i, (q, g, rev) in enumerate(out["agent_matches"]):

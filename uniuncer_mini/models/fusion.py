@@ -68,15 +68,30 @@ class UncertaintyFusion(nn.Module):
                 nn.init.zeros_(last.bias)
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
         self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N + 1), head-averaged, key 0 the null key
+        self._stacked_cache = None  # _stacked's (key, weights)
+
+    def vertex_inputs(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """(..., V, 2) vertices mu and scales b in metres -> (..., V, 4 or 2) what Uncer_enc reads per vertex."""
+        log_b = log_scale(b)
+        return log_b if self.fusion_input == "scale" else torch.cat([mu / POSITION_UNIT, log_b], dim=-1)
 
     def encode(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Uncertainty features E^u (B, N, d) of elements with vertices mu, b (B, N, V, 2) in metres."""
-        log_b = log_scale(b)
-        parts = [log_b] if self.fusion_input == "scale" else [mu / POSITION_UNIT, log_b]
         # max_v relu(z_v) = relu(max_v z_v), values and gradients alike: the ReLU runs on one row
         # per element instead of one per vertex (in a planner step on 32 map elements of 20
         # vertices, the per-vertex ReLU and its backward were a seventh of the step)
-        return self.element_layer(F.relu(self.vertex_layer(torch.cat(parts, dim=-1)).amax(dim=-2)))
+        return self.element_layer(F.relu(self.vertex_layer(self.vertex_inputs(mu, b)).amax(dim=-2)))
+
+    def fuse(self, inputs: dict[str, tuple]) -> dict[str, torch.Tensor]:
+        """Every branch at once: inputs[branch] = forward's (queries, mu, b, keep) -> {branch:
+        uncertainty-aware queries}. Without gradients (evaluation, inference) the attention fusion
+        of both branches runs as one call (`_fuse_merged`): the same function in 30 % fewer
+        calls, which is what the full model's batch-1 latency pays for. With gradients it runs
+        branch by branch: there the merged layout's padding and stacking make a training step
+        slower (results/reference/probes/fusion_branches_merged.py)."""
+        if len(inputs) < 2 or self.mode != "attention" or self.record_weights or torch.is_grad_enabled():
+            return {name: self(name, *args) for name, args in inputs.items()}
+        return self._fuse_merged(inputs)
 
     def forward(self, branch: str, queries: torch.Tensor, mu: torch.Tensor, b: torch.Tensor,
                 keep: torch.Tensor | None = None) -> torch.Tensor:
@@ -94,6 +109,59 @@ class UncertaintyFusion(nn.Module):
         if weights is not None:
             self.last_weights[branch] = weights
         return self.norm[branch](queries + fused)
+
+    def _fuse_merged(self, inputs: dict[str, tuple]) -> dict[str, torch.Tensor]:
+        """forward for every branch, each layer one call over all: the shared encoder over every
+        branch's vertices, then the branches' attention as one batched product with their weights
+        stacked (branch-major rows), queries and keys padded to the longest branch (padded keys
+        masked out, padded queries dropped). Every op counts here: at batch 1 each costs about as
+        much as its arithmetic."""
+        names = list(inputs)
+        queries, mu, b, keep = zip(*(inputs[name] for name in names))
+        B, d, nb = queries[0].shape[0], queries[0].shape[-1], len(names)
+        sizes, vertices = [q.shape[1] for q in queries], [m.shape[-2] for m in mu]
+        n = max(sizes)
+        h = self.vertex_layer(self.vertex_inputs(torch.cat([m.flatten(1, 2) for m in mu], 1),
+                                                 torch.cat([s.flatten(1, 2) for s in b], 1)))
+        pooled = [part.unflatten(1, (size, v)).amax(-2)
+                  for part, size, v in zip(h.split([s * v for s, v in zip(sizes, vertices)], 1), sizes, vertices)]
+        features = self.element_layer(F.relu(torch.cat(pooled, 1))).split(sizes, 1)
+        # (branches, B, n + 1, d) keys: the null key, the branch's features, zeros up to n; (branches, B, n, d) queries
+        zeros = queries[0].new_zeros(B, n + 1, d)
+        keys = torch.cat([piece for f, size in zip(features, sizes) for piece in (zeros[:, :1], f, zeros[:, size:n])], 1)
+        x = torch.cat([piece for q, size in zip(queries, sizes) for piece in (q, zeros[:, size:n])], 1)
+        true, false = torch.ones(B, 1, dtype=torch.bool, device=x.device), torch.zeros(B, n, dtype=torch.bool, device=x.device)
+        mask = torch.cat([piece for k, size in zip(keep, sizes)
+                          for piece in (true, true.expand(B, size) if k is None else k, false[:, size:])], 1)
+        keys, x = (t.view(B, nb, -1, d).transpose(0, 1).reshape(nb, -1, d) for t in (keys, x))
+        (wq, bq), (wkv, bkv), (wo, bo), norm = self._stacked(names)
+        heads = self.combine[names[0]].heads
+        q = torch.baddbmm(bq, x, wq).view(nb * B, n, heads, -1).transpose(1, 2)
+        k, v = torch.baddbmm(bkv, keys, wkv).view(nb * B, n + 1, 2, heads, -1).permute(2, 0, 3, 1, 4)
+        mask = mask.view(B, nb, 1, 1, n + 1).transpose(0, 1).reshape(nb * B, 1, 1, n + 1)
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask).transpose(1, 2).reshape(nb, B * n, d)
+        out = torch.baddbmm(x, attended, wo) + bo
+        if norm is not None:
+            out = torch.addcmul(norm[1], F.layer_norm(out, (d,), eps=self.norm[names[0]].eps), norm[0])
+        out = out.view(nb, B, n, d)
+        return {name: out[i, :, :size] for i, (name, size) in enumerate(zip(names, sizes))}
+
+    def _stacked(self, names: list[str]) -> tuple:
+        """The branches' attention weights stacked for batched products, (branches, in, out) and
+        biases (branches, 1, out), and their LayerNorm's (weight, bias) or None; cached while no
+        parameter changes (an optimiser step or a load bumps a tensor's version)."""
+        attention, norms = [self.combine[name] for name in names], [self.norm[name] for name in names]
+        params = [p for module in attention + norms for p in module.parameters()]
+        key = (tuple(names), tuple((p.data_ptr(), p._version) for p in params))
+        if self._stacked_cache is None or self._stacked_cache[0] != key:
+            with torch.no_grad():
+                layers = tuple((torch.stack([getattr(a, layer).weight for a in attention]).transpose(1, 2).contiguous(),
+                                torch.stack([getattr(a, layer).bias for a in attention])[:, None])
+                               for layer in ("query", "key_value", "out"))
+                norm = ((torch.stack([m.weight for m in norms])[:, None], torch.stack([m.bias for m in norms])[:, None])
+                        if isinstance(norms[0], nn.LayerNorm) else None)
+            self._stacked_cache = (key, layers + (norm,))
+        return self._stacked_cache[1]
 
 
 class CrossAttention(nn.Module):

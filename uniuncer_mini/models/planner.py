@@ -141,11 +141,14 @@ class TokenPlanner(nn.Module):
             map_t, agent_t = map_t + p["map_query"], agent_t + p["agent_query"]
         map_keep, agent_keep = p["map_prob"][..., -1] < 0.5, p["agent_prob"][..., -1] < 0.5
         if self.fusion is not None:
+            branches = {}
             if "map" in self.fusion.branches:
-                map_t = self.fusion("map", map_t, p["map_points"], p["map_b"], map_keep)
+                branches["map"] = (map_t, p["map_points"], p["map_b"], map_keep)
             if "agent" in self.fusion.branches:
                 k = p["agent_b"].shape[-2]  # 5 vertices, or the centre only
-                agent_t = self.fusion("agent", agent_t, p["agent_vertices"][..., -k:, :], p["agent_b"], agent_keep)
+                branches["agent"] = (agent_t, p["agent_vertices"][..., -k:, :], p["agent_b"], agent_keep)
+            fused = self.fusion.fuse(branches)
+            map_t, agent_t = fused.get("map", map_t), fused.get("agent", agent_t)
         return map_t, map_keep, agent_t, agent_keep
 
 
