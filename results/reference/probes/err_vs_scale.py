@@ -1,5 +1,6 @@
 """Per matched vertex of a trained full model, on the first N test scenes: Spearman of b, |error|
-and range against the true scale, and mean |error| and b per fifth of the true scale:
+and range against the true scale, the same per element (its vertices' means), and mean |error|
+and b per fifth of the true scale:
 
     python results/reference/probes/err_vs_scale.py RUN_FOLDER N [CHECKPOINT]   # default best.pt
 
@@ -11,6 +12,7 @@ from scipy.stats import spearmanr
 from uniuncer_mini.experiment.run import load_model, test_split
 from uniuncer_mini.evaluation.analysis import vertex_records
 torch.set_num_threads(2)
+torch.set_grad_enabled(False)
 cfg, model = load_model(sys.argv[1], sys.argv[3] if len(sys.argv) > 3 else "best.pt")
 test = test_split(cfg, progress=False)
 test = {k: v[:int(sys.argv[2])] for k, v in test.items()}
@@ -19,6 +21,9 @@ for branch, df in rec.items():
     print(branch, len(df), "median |err| %.3f  median scale %.3f  median b %.3f" % (df.error.median(), df.scale.median(), df.b.median()))
     print("  spearman(b, scale) %.3f  (|err|, scale) %.3f  (b, |err|) %.3f  (range, scale) %.3f  (b, range) %.3f  (|err|, range) %.3f" % tuple(
         spearmanr(df[a], df[c]).statistic for a, c in (("b", "scale"), ("error", "scale"), ("b", "error"), ("range", "scale"), ("b", "range"), ("error", "range"))))
+    el = df.groupby(["scene", "element"])[["b", "scale", "error", "range"]].mean()
+    print("  per element (%d): spearman(b, scale) %.3f  (|err|, scale) %.3f  (b, |err|) %.3f  (range, scale) %.3f" % (
+        len(el), *(spearmanr(el[a], el[c]).statistic for a, c in (("b", "scale"), ("error", "scale"), ("b", "error"), ("range", "scale")))))
     # per-bin of scale: mean |err| and mean b
     q = np.quantile(df.scale, [0, .2, .4, .6, .8, 1])
     for lo, hi in zip(q[:-1], q[1:]):
