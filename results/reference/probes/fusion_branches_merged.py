@@ -1,66 +1,38 @@
-"""Both fusion branches in one call, against the module's one call per branch: the same weights
-(the module's, each branch's stacked), the same outputs; median seconds of a batch-1 forward pass
-(inference) and of a batch-32 forward + backward (a planner training step's share), interleaved,
-one thread, 24 map elements of 20 vertices and 20 agents of 5 as in the model:
+"""Both fusion branches in one call (`UncertaintyFusion.fuse` without gradients) against one call
+per branch (`forward`, what training runs), measured side by side in one process, one thread,
+interleaved, medians:
 
     python results/reference/probes/fusion_branches_merged.py
 
-The merged call lays the branches side by side, (B, branches, N, d), each padded to the longer
-one, and runs each layer of both as one broadcast product; issue 11 suggests it for the full
-model's batch-1 latency.
+1. the fusion alone at batch 1 (24 map elements of 20 vertices, 20 agents of 5, as in the model):
+   aten calls and microseconds;
+2. the whole full model's batch-1 latency against the baseline's, with each path (the quick
+   preset's model, as benchmarks/model_speed.py builds it);
+Training keeps the per-branch path: this probe's first version (commit 5ee7b1b) timed the merged
+layout at batch 32 with gradients, forward + backward, at 1.22 times the per-branch one (1.17 with
+the branches' rows laid out branch-major, as `_fuse_merged` does, measured 2026-12-22).
 """
 import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+from torch.profiler import ProfilerActivity, profile
 
+from uniuncer_mini.experiment.run import build_model, datasets
+from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.fusion import UncertaintyFusion
+from uniuncer_mini.models.interface import to_batch
 
 torch.set_num_threads(1)
 torch.manual_seed(0)
-D, HEADS = 64, 4
-fusion = UncertaintyFusion(D, ("map", "agent"), HEADS)
-names = ("map", "agent")
-# (branches, in, out) weights and (branches, 1, out) biases of the three attention projections and the norm
-stacked = {layer: (torch.stack([getattr(fusion.combine[n], layer).weight.T for n in names]).detach(),
-                   torch.stack([getattr(fusion.combine[n], layer).bias for n in names])[:, None].detach())
-           for layer in ("query", "key_value", "out")}
-norm = (torch.stack([fusion.norm[n].weight for n in names])[:, None].detach(),
-        torch.stack([fusion.norm[n].bias for n in names])[:, None].detach())
 
 
-def inputs(B: int) -> dict:
+def inputs(batch: int) -> dict:
     g = torch.Generator().manual_seed(1)
-    return {"map": (torch.randn(B, 24, D, generator=g), torch.randn(B, 24, 20, 2, generator=g) * 10,
-                    torch.rand(B, 24, 20, 2, generator=g) + 0.1, torch.rand(B, 24, generator=g) > 0.3),
-            "agent": (torch.randn(B, 20, D, generator=g), torch.randn(B, 20, 5, 2, generator=g) * 10,
-                      torch.rand(B, 20, 5, 2, generator=g) + 0.1, torch.rand(B, 20, generator=g) > 0.3)}
-
-
-def per_branch(x: dict) -> list:
-    return [fusion(n, *x[n]) for n in names]
-
-
-def merged(x: dict) -> list:
-    (qm, mum, bm, km), (qa, mua, ba, ka) = x["map"], x["agent"]
-    B, M, A = len(qm), qm.shape[1], qa.shape[1]
-    N, Vm, Va = max(M, A), mum.shape[2], mua.shape[2]
-    mu = torch.cat([mum.flatten(1, 2), mua.flatten(1, 2)], 1)
-    b = torch.cat([bm.flatten(1, 2), ba.flatten(1, 2)], 1)
-    h = fusion.vertex_layer(torch.cat([mu / 10, torch.log(b.clamp_min(1e-6))], -1))
-    pooled = torch.cat([h[:, :M * Vm].unflatten(1, (M, Vm)).amax(-2), h[:, M * Vm:].unflatten(1, (A, Va)).amax(-2)], 1)
-    e = fusion.element_layer(F.relu(pooled))
-    zeros, null = h.new_zeros(B, N + 1, D), torch.ones(B, 1, dtype=torch.bool)
-    keys = torch.cat([zeros[:, :1], e[:, :M], zeros[:, :N - M], zeros[:, :1], e[:, M:], zeros[:, :N - A]], 1)
-    mask = torch.cat([null, km, km.new_zeros(B, N - M), null, ka, ka.new_zeros(B, N - A)], 1).view(B * 2, 1, 1, N + 1)
-    q_in = torch.cat([qm, zeros[:, :N - M], qa, zeros[:, :N - A]], 1).view(B, 2, N, D)
-    (wq, bq), (wkv, bkv), (wo, bo) = stacked["query"], stacked["key_value"], stacked["out"]
-    q = (q_in @ wq + bq).view(B * 2, N, HEADS, -1).transpose(1, 2)
-    k, v = (keys.view(B, 2, N + 1, D) @ wkv + bkv).view(B * 2, N + 1, 2, HEADS, -1).permute(2, 0, 3, 1, 4)
-    attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask).transpose(1, 2).reshape(B, 2, N, D)
-    out = F.layer_norm(q_in + attended @ wo + bo, (D,)) * norm[0] + norm[1]
-    return [out[:, 0, :M], out[:, 1, :A]]
+    return {"map": (torch.randn(batch, 24, 64, generator=g), torch.randn(batch, 24, 20, 2, generator=g) * 10,
+                    torch.rand(batch, 24, 20, 2, generator=g) + 0.1, torch.rand(batch, 24, generator=g) > 0.3),
+            "agent": (torch.randn(batch, 20, 64, generator=g), torch.randn(batch, 20, 5, 2, generator=g) * 10,
+                      torch.rand(batch, 20, 5, 2, generator=g) + 0.1, torch.rand(batch, 20, generator=g) > 0.3)}
 
 
 def timed(fns: dict, repeats: int) -> dict:
@@ -75,18 +47,45 @@ def timed(fns: dict, repeats: int) -> dict:
     return {name: float(np.median(s)) for name, s in seconds.items()}
 
 
-one, batch = inputs(1), inputs(32)
+def aten_calls(fn) -> int:
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    return sum(e.count for e in prof.key_averages() if e.key.startswith("aten::"))
+
+
+fusion = UncertaintyFusion(64, ("map", "agent"), 4)
+one = inputs(1)
+paths = {"per branch": lambda x: {n: fusion(n, *a) for n, a in x.items()}, "merged": fusion._fuse_merged}
 with torch.inference_mode():
-    for a, b in zip(per_branch(one), merged(one)):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    inference = timed({"per branch": lambda: per_branch(one), "merged": lambda: merged(one)}, 3000)
-for tensor in (batch["map"][0], batch["agent"][0]):
-    tensor.requires_grad_(True)
-for layer in stacked.values():
-    for p in layer:
-        p.requires_grad_(True)
-training = timed({"per branch": lambda: sum(o.square().sum() for o in per_branch(batch)).backward(),
-                  "merged": lambda: sum(o.square().sum() for o in merged(batch)).backward()}, 60)
-for label, result, unit in (("batch-1 forward", inference, 1e6), ("batch-32 forward + backward", training, 1e3)):
-    print(f"{label}: per branch {unit * result['per branch']:.0f}, merged {unit * result['merged']:.0f} "
-          f"{'us' if unit == 1e6 else 'ms'} (ratio {result['merged'] / result['per branch']:.3f})")
+    fusion.fuse(one)  # the stacked weights, cached from here on
+    calls = {name: aten_calls(lambda: fn(one)) for name, fn in paths.items()}
+    alone = timed({name: (lambda fn=fn: fn(one)) for name, fn in paths.items()}, 3000)
+print("fusion alone, batch 1: " + ", ".join(f"{n} {calls[n]} calls {1e6 * alone[n]:.0f} us" for n in paths)
+      + f" (ratio {alone['merged'] / alone['per branch']:.3f})")
+
+cfgs = {"baseline": RunConfig(preset="quick"), "full": RunConfig(preset="quick", s_uncer=True, d_uncer=True, uncer_gate=True)}
+data = datasets(cfgs["baseline"], progress=False)
+models = {name: build_model(cfg, data["train"]).eval() for name, cfg in cfgs.items()}
+x1 = {k: v for k, v in to_batch(data["test"], slice(0, 1)).items() if k in ("raster", "ego_status")}
+full_fusion = models["full"].planner.fusion
+merged_fuse = full_fusion.fuse
+
+
+def per_branch_fuse(branches):
+    return {n: full_fusion(n, *a) for n, a in branches.items()}
+
+
+def full_with(fuse):
+    def run():
+        full_fusion.fuse = fuse
+        models["full"](x1)
+    return run
+
+
+with torch.inference_mode():
+    latency = timed({"baseline": lambda: models["baseline"](x1), "full, merged": full_with(merged_fuse),
+                     "full, per branch": full_with(per_branch_fuse)}, 400)
+full_fusion.fuse = merged_fuse
+print("model latency, batch 1: " + ", ".join(f"{n} {1e3 * t:.2f} ms" for n, t in latency.items())
+      + f"; full / baseline: merged {latency['full, merged'] / latency['baseline']:.4f},"
+      f" per branch {latency['full, per branch'] / latency['baseline']:.4f}")
