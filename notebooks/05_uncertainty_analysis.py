@@ -159,6 +159,31 @@ fig.tight_layout()
 pd.DataFrame(table).set_index(["branch", "cause"]).round(3)
 
 # %% [markdown]
+# ### What b can follow: the head's own error
+# A Laplace head trained by NLL learns b as its expected error where it is, so b can follow the
+# world's noise only as far as the head's error does. Below, the vertices of each branch in five
+# bins of the true scale (fifths, stage1): the head's mean |error| and its mean b per bin. Where
+# the error rises with the true scale, b can too. Where the error is flat, b is flat, however
+# well calibrated it is. This happens when the head fits a line through many noisy vertices and
+# averages their noise away, and what is left is whole elements misplaced. In the reference
+# model the map's error is flat and the agents' rises (`results/reference/README.md`, section
+# `probe_noise_b/`: the same holds with 2 and 3 times the noise).
+
+# %%
+fig, axes = plt.subplots(1, len(branches), figsize=(5.5 * len(branches), 4.2), squeeze=False)
+for ax, branch in zip(axes[0], branches):
+    df = records["stage1"][branch]
+    fifth = pd.qcut(df["scale"], 5)
+    binned = df.groupby(fifth, observed=True).agg(scale=("scale", "median"), error=("error", "mean"), b=("b", "mean"))
+    ax.plot(binned["scale"], binned["error"], marker="o", label="mean |error| of the head")
+    ax.plot(binned["scale"], binned["b"], marker="s", label="mean predicted b")
+    ax.plot(binned["scale"], binned["scale"], color="0.6", ls="--", label="the true scale itself")
+    ax.set(title=f"{branch}: error and b per fifth of the true scale (stage1)",
+           xlabel="median true scale of the fifth (m)", ylabel="metres")
+    ax.legend(fontsize=8)
+fig.tight_layout()
+
+# %% [markdown]
 # ## 3 · The gate against scene difficulty
 # The uncertainty-aware gate weighs each history step (the temporal features, or the L x T
 # ego-status history) by what the uncertainty features say. If it reads them, its weights should
