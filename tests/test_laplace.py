@@ -60,3 +60,34 @@ def test_calibrated_data_scores_nominal_coverage():
     # over-confident predictions (b halved) under-cover and score a worse NLL
     worse = laplace.scores(mu, b / 2, y)
     assert worse["cov50"] < 0.4 and worse["nll"] > s["nll"] and worse["miscal"] > 0.05
+
+
+@pytest.mark.parametrize("true_factor", [0.5, 2.0])
+def test_recalibration_finds_the_factor_that_makes_b_calibrated(true_factor):
+    """y drawn from Laplace(mu, true_factor x b): the fitted factor is true_factor (within the
+    grid's step), and b times it scores nominal coverage, by the PIT's own count."""
+    rng = np.random.default_rng(2)
+    b = rng.uniform(0.1, 2.0, 200_000)
+    mu = rng.normal(0, 5, b.size)
+    y = mu + rng.laplace(0, true_factor * b)
+    factor = laplace.recalibration_factor(mu, b, y)
+    assert factor == pytest.approx(true_factor, rel=0.02)
+    u = laplace.pit(mu, factor * b, y)
+    assert laplace.coverage(u, 0.5) == pytest.approx(0.5, abs=0.01)
+    assert laplace.coverage(u, 0.9) == pytest.approx(0.9, abs=0.01)
+
+
+def test_recalibration_balances_two_levels_a_laplace_cannot_both_meet():
+    """Errors a mixture (most small, a tenth large): no one factor meets 50 % and 90 %; the fitted
+    one is the brute-force minimiser of the larger miss over the same grid."""
+    rng = np.random.default_rng(3)
+    b = np.full(100_000, 1.0)
+    y = np.where(rng.random(b.size) < 0.9, rng.laplace(0, 0.5, b.size), rng.laplace(0, 5.0, b.size))
+    mu = np.zeros_like(y)
+
+    def worst_miss(s):
+        u = laplace.pit(mu, s * b, y)
+        return max(abs(laplace.coverage(u, 0.5) - 0.5), abs(laplace.coverage(u, 0.9) - 0.9))
+    brute = min(laplace.RECALIBRATION_FACTORS, key=worst_miss)
+    assert worst_miss(laplace.recalibration_factor(mu, b, y)) == pytest.approx(worst_miss(brute), abs=1e-4)
+    assert worst_miss(brute) > 0.02

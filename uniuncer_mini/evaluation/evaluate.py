@@ -51,7 +51,18 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
     return out
 
 
-def perception_metrics(outputs: dict) -> dict:
+def recalibration_factors(model, data: dict) -> dict:
+    """{branch: laplace.recalibration_factor over its matched vertices in `data`} (validation
+    scenes), for the branches whose head has b and matched a vertex."""
+    outputs = model_outputs(model, data)
+    arrays = {br: [np.concatenate(outputs[br][n]) for n in ("mu", "b", "y")] for br in ("map", "agent") if outputs[br]["mu"]}
+    return {br: laplace.recalibration_factor(*a) for br, a in arrays.items() if a[0].size}
+
+
+def perception_metrics(outputs: dict, factors: dict | None = None) -> dict:
+    """Detection quality and velocity / heading errors; per branch with b its uncertainty scores
+    and, given factors (recalibration_factors of validation scenes), the factor and the coverage
+    with b times it (`_recal_factor`, `_cov50_recal`, `_cov90_recal`)."""
     metrics = {}
     for name in ("velocity_error", "heading_error"):  # m/s and degrees, over matched agents
         errors = np.concatenate(outputs[name])
@@ -64,6 +75,10 @@ def perception_metrics(outputs: dict) -> dict:
             arrays = {name: np.concatenate(o[name]) for name in ("mu", "b", "y", "scale")}
             s = laplace.scores(arrays["mu"], arrays["b"], arrays["y"], arrays["scale"])
             metrics.update({f"{br}_{name}": value for name, value in s.items()})
+            if factors and br in factors:
+                u = laplace.pit(arrays["mu"], factors[br] * arrays["b"], arrays["y"])
+                metrics.update({f"{br}_recal_factor": factors[br], f"{br}_cov50_recal": laplace.coverage(u, 0.5),
+                                f"{br}_cov90_recal": laplace.coverage(u, 0.9)})
     return metrics
 
 
@@ -85,15 +100,15 @@ def efficiency(model, data: dict, repeats: int = 30) -> dict:
     return {"params_m": params / 1e6, "fps": 1.0 / float(np.median(times))}
 
 
-def evaluate(model, data: dict, speed: bool = True) -> tuple[dict, dict]:
+def evaluate(model, data: dict, speed: bool = True, factors: dict | None = None) -> tuple[dict, dict]:
     """(metrics, per-scene arrays) of a trained planner (models.interface); speed: also its
-    parameters and frames per second."""
+    parameters and frames per second; factors: perception_metrics'."""
     outputs = model_outputs(model, data) if model.perceives else None
     plans = predict_plans(model, data) if outputs is None else outputs["plan"]
     per_scene = per_scene_planning(plans, data)
     metrics = planning_metrics(per_scene)
     if outputs is not None:
-        metrics.update(perception_metrics(outputs))
+        metrics.update(perception_metrics(outputs, factors))
     if speed:
         metrics.update(efficiency(model, data))
     per_scene["plan"] = plans.astype(np.float32)

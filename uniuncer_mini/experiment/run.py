@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..evaluation import two_stage
-from ..evaluation.evaluate import efficiency, evaluate
+from ..evaluation.evaluate import efficiency, evaluate, recalibration_factors
 from ..evaluation.metrics import HARD_PREFIX
 from ..evaluation.navhard import training_frames
 from ..files import atomic_write, write_json
@@ -58,16 +58,18 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
                "groups": two_stage.benchmark_groups(world, cfg.resolved("test_scenes"), cfg.data_seed + 2, progress)}
         out["train"] = {k: v[:cfg.resolved("train_scenes")] for k, v in out["planner"].items()}
         return out
-    sizes = {"train": max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes")), "val": cfg.resolved("val_scenes"),
-             "test": cfg.resolved("test_scenes"), "hard": cfg.resolved("test_scenes")}
-    out = {part: dataset(world, sizes[part], cfg.data_seed + offset, "stage1", progress=progress)
-           for offset, part in enumerate(("train", "val"))}
-    out["test"], out["hard"] = test_split(cfg, progress), hard_split(cfg, progress)
+    train_scenes = max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes"))
+    out = {"train": dataset(world, train_scenes, cfg.data_seed, "stage1", progress=progress),
+           "val": val_split(cfg, progress), "test": test_split(cfg, progress), "hard": hard_split(cfg, progress)}
     # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
     # scenes include the perception stage's
     out["planner"] = out["train"]
     out["train"] = {k: v[:cfg.resolved("train_scenes")] for k, v in out["planner"].items()}
     return out
+
+
+def val_split(cfg: RunConfig, progress: bool = True) -> dict:
+    return dataset(cfg.world_config(), cfg.resolved("val_scenes"), cfg.data_seed + 1, "stage1", progress=progress)
 
 
 def test_split(cfg: RunConfig, progress: bool = True) -> dict:
@@ -167,14 +169,15 @@ def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dic
         metrics, per_scene = two_stage.evaluate(two_stage.model_planner(model), groups, cfg.world_config(),
                                                 cfg.data_seed + 2, progress, prepared)
         return metrics | efficiency(model, data["val"]) | {"test_scenes": len(groups), "human_filter": "recomputed"}, per_scene
-    metrics, per_scene = evaluate(model, data["test"])
-    hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"])
+    factors = recalibration_factors(model, data["val"]) if model.perceives else None  # b's recalibration, fitted on validation
+    metrics, per_scene = evaluate(model, data["test"], factors=factors)
+    hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"], factors)
     return metrics | hard_metrics | {"test_scenes": len(data["test"]["raster"])}, per_scene | hard_per_scene
 
 
-def evaluate_hard(model, hard: dict) -> tuple[dict, dict]:
-    """(metrics, per-scene arrays) on the hard split, named with HARD_PREFIX."""
-    metrics, per_scene = evaluate(model, hard, speed=False)
+def evaluate_hard(model, hard: dict, factors: dict | None = None) -> tuple[dict, dict]:
+    """(metrics, per-scene arrays) on the hard split, named with HARD_PREFIX; factors: evaluate's."""
+    metrics, per_scene = evaluate(model, hard, speed=False, factors=factors)
     metrics["test_scenes"] = len(hard["raster"])
     return ({HARD_PREFIX + k: v for k, v in metrics.items()}, {HARD_PREFIX + k: v for k, v in per_scene.items()})
 
@@ -186,7 +189,8 @@ def score_hard_split(run_dir) -> dict:
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     metrics = json.loads((run_dir / "metrics.json").read_text())
     model = load_model(run_dir)[1]
-    hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False))
+    factors = recalibration_factors(model, val_split(cfg, progress=False)) if model.perceives else None
+    hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False), factors)
     with np.load(run_dir / "per_scene.npz") as z:
         arrays = {k: z[k] for k in z.files} | hard_per_scene
     atomic_write(run_dir / "per_scene.npz", lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".tmp.npz")

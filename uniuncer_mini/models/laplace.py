@@ -91,6 +91,22 @@ def miscalibration_area(u: np.ndarray, levels: int = 101) -> float:
     return float(np.trapezoid(np.abs(observed - ps), ps))
 
 
+RECALIBRATION_LEVELS = (0.5, 0.9)                          # the central intervals a recalibration aims at
+RECALIBRATION_FACTORS = np.exp(np.linspace(np.log(0.2), np.log(5.0), 401))  # the factors it tries
+
+
+def recalibration_factor(mu: np.ndarray, b: np.ndarray, y: np.ndarray, levels=RECALIBRATION_LEVELS) -> float:
+    """One factor s on b (post-hoc recalibration, as temperature scaling for classifiers): of
+    RECALIBRATION_FACTORS, the s whose Laplace(mu, s b) misses the nominal coverage of the central
+    `levels` intervals least at its worst level. Fit it on validation scenes, apply it to others."""
+    width = np.sort(np.abs(np.asarray(y, np.float64) - np.asarray(mu, np.float64)).ravel()
+                    / np.asarray(b, np.float64).ravel())
+    # the central p-interval of Laplace(mu, s b) holds y exactly when |y - mu| / b <= -s ln(1 - p)
+    miss = [np.abs(np.searchsorted(width, -RECALIBRATION_FACTORS * np.log1p(-p), side="right") / width.size - p)
+            for p in levels]
+    return float(RECALIBRATION_FACTORS[int(np.argmin(np.max(miss, axis=0)))])
+
+
 def scores(mu: np.ndarray, b: np.ndarray, y: np.ndarray, true_scale: np.ndarray | None = None) -> dict:
     """Uncertainty scores over flattened (vertex, axis) predictions: NLL, CRPS (m), coverage of the
     central 50 % and 90 % intervals, miscalibration area and, given the world's true scale, the
