@@ -53,7 +53,10 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
 
 def recalibration_factors(model, data: dict) -> dict:
     """{branch: laplace.recalibration_factor over its matched vertices in `data`} (validation
-    scenes), for the branches whose head has b and matched a vertex."""
+    scenes), for the branches whose head has b and matched a vertex; {} without a Laplace head,
+    without a pass over the scenes."""
+    if not (model.perceives and (model.cfg.s_uncer or model.cfg.d_uncer)):
+        return {}
     outputs = model_outputs(model, data)
     arrays = {br: [np.concatenate(outputs[br][n]) for n in ("mu", "b", "y")] for br in ("map", "agent") if outputs[br]["mu"]}
     return {br: laplace.recalibration_factor(*a) for br, a in arrays.items() if a[0].size}

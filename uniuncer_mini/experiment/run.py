@@ -169,7 +169,7 @@ def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dic
         metrics, per_scene = two_stage.evaluate(two_stage.model_planner(model), groups, cfg.world_config(),
                                                 cfg.data_seed + 2, progress, prepared)
         return metrics | efficiency(model, data["val"]) | {"test_scenes": len(groups), "human_filter": "recomputed"}, per_scene
-    factors = recalibration_factors(model, data["val"]) if model.perceives else None  # b's recalibration, fitted on validation
+    factors = recalibration_factors(model, data["val"])  # b's recalibration, fitted on validation
     metrics, per_scene = evaluate(model, data["test"], factors=factors)
     hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"], factors)
     return metrics | hard_metrics | {"test_scenes": len(data["test"]["raster"])}, per_scene | hard_per_scene
@@ -189,7 +189,7 @@ def score_hard_split(run_dir) -> dict:
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     metrics = json.loads((run_dir / "metrics.json").read_text())
     model = load_model(run_dir)[1]
-    factors = recalibration_factors(model, val_split(cfg, progress=False)) if model.perceives else None
+    factors = recalibration_factors(model, val_split(cfg, progress=False))
     hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False), factors)
     with np.load(run_dir / "per_scene.npz") as z:
         arrays = {k: z[k] for k in z.files} | hard_per_scene
