@@ -136,6 +136,8 @@ class RunConfig:
     test_scenes: int | None = None   # held-out test scenes
     epochs: int | None = None        # passes over the training scenes, the whole model on all its losses
     planner_epochs: int | None = None  # then passes of the planner alone on the frozen perception (0: none)
+    hard_train_share: float = 0.0    # share of the first stage's train_scenes that are stage2 scenes (the hard sensor),
+                                     # from a stream of their own: the hard test split stays held out (ours; 0: stage1 only)
     batch_size: int | None = None    # samples per step
     lr: float | None = None          # peak AdamW learning rate (one-cycle schedule)
 
@@ -227,6 +229,10 @@ def validate(cfg: RunConfig) -> None:
     if cfg.planner in LEARNED_PLANNERS and cfg.resolved("train_scenes") < cfg.anchors:
         _fail("train_scenes", f"the planner's {cfg.anchors} anchors are k-means of the training scenes' expert "
                               f"plans: needs at least {cfg.anchors}, got {cfg.resolved('train_scenes')}")
+    if not 0 <= cfg.hard_train_share < 1:
+        _fail("hard_train_share", f"is a share of the training scenes, in [0, 1), got {cfg.hard_train_share!r}")
+    if cfg.hard_train_share and cfg.benchmark == "navhard":
+        _fail("hard_train_share", "mixes stage2 scenes into the open-loop training; the two-stage benchmark has its own frames")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:
