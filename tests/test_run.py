@@ -204,6 +204,9 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"planner": "diffusiondrive", "s_uncer": True}, "s_uncer"),
     ({"planner": "diffusiondrive", "uncer_gate": True, "gate_target": "ego"}, "gate_target"),
     ({"diffusion_status": "history"}, "diffusion_status"),
+    ({"hard_train_share": 1.0}, "hard_train_share"),
+    ({"hard_train_share": -0.1}, "hard_train_share"),
+    ({"hard_train_share": 0.5, "benchmark": "navhard"}, "hard_train_share"),
     ({"colour": "red"}, "colour"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):
@@ -213,6 +216,23 @@ def test_bad_config_names_the_field(values, field, tmp_path):
     with pytest.raises(ConfigError, match=field):
         RunConfig.from_dict({**values, "out": str(tmp_path / "never")})
     assert not (tmp_path / "never").exists()
+
+
+def test_hard_train_share_puts_stage2_scenes_of_their_own_stream_in_the_first_stage():
+    """A quarter of the 48 smoke scenes: the first 36 of the stage1 stream, then the first 12 of
+    stage2's stream data_seed + 4 (not the hard test split's); the planner stage keeps stage1."""
+    from uniuncer_mini.world.dataset import dataset
+    cfg = RunConfig(preset="smoke", hard_train_share=0.25)
+    world = cfg.world_config()
+    data, plain = run.datasets(cfg, progress=False), run.datasets(RunConfig(preset="smoke"), progress=False)
+    stage2 = dataset(world, 12, cfg.data_seed + 4, "stage2", progress=False)
+    for name, arr in data["train"].items():
+        assert len(arr) == 48, name
+        np.testing.assert_array_equal(arr[:36], plain["train"][name][:36])
+        np.testing.assert_array_equal(arr[36:], stage2[name])
+    for split in ("planner", "val", "test", "hard"):
+        np.testing.assert_array_equal(data[split]["raster"], plain[split]["raster"])
+    assert not any(np.array_equal(h, s) for h in data["hard"]["raster"] for s in stage2["raster"])
 
 
 def test_cli_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys):
