@@ -126,19 +126,18 @@ class UncertaintyFusion(nn.Module):
         pooled = [part.unflatten(1, (size, v)).amax(-2)
                   for part, size, v in zip(h.split([s * v for s, v in zip(sizes, vertices)], 1), sizes, vertices)]
         features = self.element_layer(F.relu(torch.cat(pooled, 1))).split(sizes, 1)
-        # (branches, B, n + 1, d) keys: the null key, the branch's features, zeros up to n; (branches, B, n, d) queries
-        zeros = queries[0].new_zeros(B, n + 1, d)
-        keys = torch.cat([piece for f, size in zip(features, sizes) for piece in (zeros[:, :1], f, zeros[:, size:n])], 1)
-        x = torch.cat([piece for q, size in zip(queries, sizes) for piece in (q, zeros[:, size:n])], 1)
-        true, false = torch.ones(B, 1, dtype=torch.bool, device=x.device), torch.zeros(B, n, dtype=torch.bool, device=x.device)
-        mask = torch.cat([piece for k, size in zip(keep, sizes)
-                          for piece in (true, true.expand(B, size) if k is None else k, false[:, size:])], 1)
-        keys, x = (t.view(B, nb, -1, d).transpose(0, 1).reshape(nb, -1, d) for t in (keys, x))
+        # (branches, B * (n + 1), d) keys: the null key, the branch's features, zeros up to n; (branches, B * n, d)
+        # queries, zeros up to n; (branches * B, 1, 1, n + 1) mask: the null key, the branch's keep, False up to n
+        keys = torch.stack([F.pad(f, (0, 0, 1, n - size)) for f, size in zip(features, sizes)]).view(nb, -1, d)
+        x = torch.stack([F.pad(q, (0, 0, 0, n - size)) if size < n else q for q, size in zip(queries, sizes)]).view(nb, -1, d)
+        keep = [queries[0].new_ones(B, size, dtype=torch.bool) if k is None else k for k, size in zip(keep, sizes)]
+        mask = torch.stack([F.pad(F.pad(k, (0, n - size), value=False) if size < n else k, (1, 0), value=True)
+                            for k, size in zip(keep, sizes)])
         (wq, bq), (wkv, bkv), (wo, bo), norm = self._stacked(names)
         heads = self.combine[names[0]].heads
         q = torch.baddbmm(bq, x, wq).view(nb * B, n, heads, -1).transpose(1, 2)
         k, v = torch.baddbmm(bkv, keys, wkv).view(nb * B, n + 1, 2, heads, -1).permute(2, 0, 3, 1, 4)
-        mask = mask.view(B, nb, 1, 1, n + 1).transpose(0, 1).reshape(nb * B, 1, 1, n + 1)
+        mask = mask.view(nb * B, 1, 1, n + 1)
         attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask).transpose(1, 2).reshape(nb, B * n, d)
         out = torch.baddbmm(x, attended, wo) + bo
         if norm is not None:
