@@ -150,7 +150,7 @@ class BEVEncoder(nn.Module):
         self.position = nn.Parameter(torch.randn(grid * grid, d) * 0.02)
 
     def forward(self, x):
-        fine = self.cnn(x)
+        fine = self.cnn(x.contiguous(memory_format=torch.channels_last))  # as the weights (MiniSparseDrive)
         f = self.head(fine)
         if f.shape[-1] != self.grid:
             f = nn.functional.adaptive_avg_pool2d(f, self.grid)
@@ -265,6 +265,9 @@ class MiniSparseDrive(PlanningModel):
         nn.init.constant_(self.agent_velocity[-1].bias, 0.0)
         nn.init.constant_(self.agent_velocity[-1].bias[2:], 2.0)
         self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
+        # convolution weights channels-last (NHWC): oneDNN's kernels run them faster on a CPU, a training
+        # step about a tenth (benchmarks/model_speed.py); the other parameters are not 4-D and stay as they are
+        self.to(memory_format=torch.channels_last)
 
     # --- perception -----------------------------------------------------------------------------
     def _perceive(self, raster):

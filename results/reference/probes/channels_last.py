@@ -1,0 +1,85 @@
+"""Convolutions channels-last (what MiniSparseDrive does) against the default NCHW layout, side by
+side in one process, one thread (as a sweep worker), interleaved, medians:
+
+    python results/reference/probes/channels_last.py [baseline|full]
+
+1. a training step at batch 32 (forward, losses, backward, AdamW), the quick preset's model;
+2. the batch-1 inference latency.
+The NCHW copy is the same model with its 4-D weights made contiguous again and its BEV encoders
+fed the raster as it comes (the model as it was before commit "channels-last convolutions").
+"""
+import copy
+import sys
+import time
+import types
+
+import numpy as np
+import torch
+
+from uniuncer_mini.experiment.run import build_model, datasets
+from uniuncer_mini.experiment.runconfig import RunConfig
+from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.losses import losses
+
+FULL = dict(s_uncer=True, d_uncer=True, uncer_gate=True)
+
+
+def nchw(model):
+    """A copy of model with NCHW weights whose BEV encoders read the raster as it comes."""
+    old = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
+    for encoder in (old.encoder, old.temporal_encoder):
+        if encoder is not None:
+            def forward(self, x):
+                f = self.head(fine := self.cnn(x))
+                if f.shape[-1] != self.grid:
+                    f = torch.nn.functional.adaptive_avg_pool2d(f, self.grid)
+                return f.flatten(2).transpose(1, 2) + self.position, fine
+            encoder.forward = types.MethodType(forward, encoder)
+    return old
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    seconds = {name: [] for name in fns}
+    for fn in fns.values():
+        fn()
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            seconds[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(s)) for name, s in seconds.items()}
+
+
+def main():
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = RunConfig(preset="quick", **(FULL if sys.argv[1:] == ["full"] else {}))
+    data = datasets(cfg, progress=False)
+    models = {"channels_last": build_model(cfg, data["train"])}
+    models["nchw"] = nchw(models["channels_last"])
+    batch = to_batch(data["train"], slice(0, cfg.resolved("batch_size")))
+
+    def step(model):
+        optimiser = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+        def run():
+            optimiser.zero_grad()
+            sum(losses(model, model(batch), batch).values()).backward()
+            optimiser.step()
+        return run
+    for m in models.values():
+        m.train()
+    train = interleaved({name: step(m) for name, m in models.items()}, 10)
+    one = {k: v for k, v in to_batch(data["test"], slice(0, 1)).items() if k in ("raster", "ego_status")}
+    for m in models.values():
+        m.eval()
+    with torch.inference_mode():
+        latency = interleaved({name: (lambda m=m: m(one)) for name, m in models.items()}, 150)
+    print(f"training step, batch {len(batch['raster'])}: NCHW {train['nchw']:.3f} s, channels-last "
+          f"{train['channels_last']:.3f} s (ratio {train['channels_last'] / train['nchw']:.3f})")
+    print(f"batch-1 latency: NCHW {1e3 * latency['nchw']:.2f} ms, channels-last {1e3 * latency['channels_last']:.2f} ms "
+          f"(ratio {latency['channels_last'] / latency['nchw']:.3f})")
+
+
+if __name__ == "__main__":
+    main()
