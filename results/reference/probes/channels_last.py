@@ -1,7 +1,7 @@
 """Convolutions channels-last (what MiniSparseDrive does) against the default NCHW layout, side by
 side in one process, one thread (as a sweep worker), interleaved, medians:
 
-    python results/reference/probes/channels_last.py [baseline|full]
+    python results/reference/probes/channels_last.py [baseline|full] [threads]
 
 1. a training step at batch 32 (forward, losses, backward, AdamW), the quick preset's model;
 2. the batch-1 inference latency.
@@ -51,9 +51,9 @@ def interleaved(fns: dict, repeats: int) -> dict:
 
 
 def main():
-    torch.set_num_threads(1)
+    torch.set_num_threads(int(sys.argv[2]) if len(sys.argv) > 2 else 1)
     torch.manual_seed(0)
-    cfg = RunConfig(preset="quick", **(FULL if sys.argv[1:] == ["full"] else {}))
+    cfg = RunConfig(preset="quick", **(FULL if sys.argv[1:2] == ["full"] else {}))
     data = datasets(cfg, progress=False)
     models = {"channels_last": build_model(cfg, data["train"])}
     models["nchw"] = nchw(models["channels_last"])
