@@ -10,12 +10,11 @@ fed the raster as it comes (the model as it was before commit "channels-last con
 """
 import copy
 import sys
-import time
 import types
 
-import numpy as np
 import torch
 
+from timing import interleaved  # beside this file
 from uniuncer_mini.experiment.run import build_model, datasets
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.interface import to_batch
@@ -36,18 +35,6 @@ def nchw(model):
                 return f.flatten(2).transpose(1, 2) + self.position, fine
             encoder.forward = types.MethodType(forward, encoder)
     return old
-
-
-def interleaved(fns: dict, repeats: int) -> dict:
-    seconds = {name: [] for name in fns}
-    for fn in fns.values():
-        fn()
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            seconds[name].append(time.perf_counter() - t0)
-    return {name: float(np.median(s)) for name, s in seconds.items()}
 
 
 def main():

@@ -12,12 +12,11 @@ Training keeps the per-branch path: this probe's first version (commit 5ee7b1b) 
 layout at batch 32 with gradients, forward + backward, at 1.22 times the per-branch one (1.17 with
 the branches' rows laid out branch-major, as `_fuse_merged` does, measured 2026-12-22).
 """
-import time
 
-import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
+from timing import interleaved  # beside this file
 from uniuncer_mini.experiment.run import build_model, datasets
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.fusion import UncertaintyFusion
@@ -35,18 +34,6 @@ def inputs(batch: int) -> dict:
                       torch.rand(batch, 20, 5, 2, generator=g) + 0.1, torch.rand(batch, 20, generator=g) > 0.3)}
 
 
-def timed(fns: dict, repeats: int) -> dict:
-    seconds = {name: [] for name in fns}
-    for fn in fns.values():
-        fn()
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            seconds[name].append(time.perf_counter() - t0)
-    return {name: float(np.median(s)) for name, s in seconds.items()}
-
-
 def aten_calls(fn) -> int:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         fn()
@@ -59,7 +46,7 @@ paths = {"per branch": lambda x: {n: fusion(n, *a) for n, a in x.items()}, "merg
 with torch.inference_mode():
     fusion.fuse(one)  # the stacked weights, cached from here on
     calls = {name: aten_calls(lambda: fn(one)) for name, fn in paths.items()}
-    alone = timed({name: (lambda fn=fn: fn(one)) for name, fn in paths.items()}, 3000)
+    alone = interleaved({name: (lambda fn=fn: fn(one)) for name, fn in paths.items()}, 3000)
 print("fusion alone, batch 1: " + ", ".join(f"{n} {calls[n]} calls {1e6 * alone[n]:.0f} us" for n in paths)
       + f" (ratio {alone['merged'] / alone['per branch']:.3f})")
 
@@ -83,7 +70,7 @@ def full_with(fuse):
 
 
 with torch.inference_mode():
-    latency = timed({"baseline": lambda: models["baseline"](x1), "full, merged": full_with(merged_fuse),
+    latency = interleaved({"baseline": lambda: models["baseline"](x1), "full, merged": full_with(merged_fuse),
                      "full, per branch": full_with(per_branch_fuse)}, 400)
 full_fusion.fuse = merged_fuse
 print("model latency, batch 1: " + ", ".join(f"{n} {1e3 * t:.2f} ms" for n, t in latency.items())
