@@ -63,7 +63,7 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     out = {"train": dataset(world, train_scenes, cfg.data_seed, "stage1", progress=progress),
            "val": val_split(cfg, progress), "test": test_split(cfg, progress), "hard": hard_split(cfg, progress)}
     # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
-    # scenes include the perception stage's
+    # scenes include the perception stage's stage1 scenes
     out["planner"] = out["train"]
     n_hard = round(cfg.hard_train_share * cfg.resolved("train_scenes"))
     n_easy = cfg.resolved("train_scenes") - n_hard

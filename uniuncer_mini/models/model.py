@@ -150,7 +150,9 @@ class BEVEncoder(nn.Module):
         self.position = nn.Parameter(torch.randn(grid * grid, d) * 0.02)
 
     def forward(self, x):
-        fine = self.cnn(x.contiguous(memory_format=torch.channels_last))  # as the weights (MiniSparseDrive)
+        # the raster in its weights' layout: channels-last in MiniSparseDrive, so oneDNN runs NHWC throughout
+        channels_last = self.head.weight.is_contiguous(memory_format=torch.channels_last)
+        fine = self.cnn(x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format))
         f = self.head(fine)
         if f.shape[-1] != self.grid:
             f = nn.functional.adaptive_avg_pool2d(f, self.grid)
@@ -266,7 +268,7 @@ class MiniSparseDrive(PlanningModel):
         nn.init.constant_(self.agent_velocity[-1].bias[2:], 2.0)
         self.planner = make_planner(cfg, anchors, temporal=self.temporal_encoder is not None, bev=self.reads_bev)
         # convolution weights channels-last (NHWC): oneDNN's kernels run them faster on a CPU, a training
-        # step about a tenth (benchmarks/model_speed.py); the other parameters are not 4-D and stay as they are
+        # step about a tenth (results/reference/probes/channels_last.py); the other parameters are not 4-D
         self.to(memory_format=torch.channels_last)
 
     # --- perception -----------------------------------------------------------------------------

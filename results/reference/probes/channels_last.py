@@ -5,12 +5,11 @@ side in one process, one thread (as a sweep worker), interleaved, medians:
 
 1. a training step at batch 32 (forward, losses, backward, AdamW), the quick preset's model;
 2. the batch-1 inference latency.
-The NCHW copy is the same model with its 4-D weights made contiguous again and its BEV encoders
-fed the raster as it comes (the model as it was before commit "channels-last convolutions").
+The NCHW copy is the same model with its 4-D weights made contiguous again, so its BEV encoders
+take the raster as it comes (the model as it was before commit "channels-last convolutions").
 """
 import copy
 import sys
-import types
 
 import torch
 
@@ -24,17 +23,8 @@ FULL = dict(s_uncer=True, d_uncer=True, uncer_gate=True)
 
 
 def nchw(model):
-    """A copy of model with NCHW weights whose BEV encoders read the raster as it comes."""
-    old = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
-    for encoder in (old.encoder, old.temporal_encoder):
-        if encoder is not None:
-            def forward(self, x):
-                f = self.head(fine := self.cnn(x))
-                if f.shape[-1] != self.grid:
-                    f = torch.nn.functional.adaptive_avg_pool2d(f, self.grid)
-                return f.flatten(2).transpose(1, 2) + self.position, fine
-            encoder.forward = types.MethodType(forward, encoder)
-    return old
+    """A copy of model with NCHW weights; its BEV encoders feed the raster in their weights' layout."""
+    return copy.deepcopy(model).to(memory_format=torch.contiguous_format)
 
 
 def main():
