@@ -69,6 +69,7 @@ class UncertaintyFusion(nn.Module):
         self.record_weights = False  # set True to keep the attention weights (slower), for the notebooks
         self.last_weights: dict[str, torch.Tensor] = {}  # branch -> (B, N, N + 1), head-averaged, key 0 the null key
         self._stacked_cache = None  # _stacked's (key, weights)
+        self._stacked_params: dict[tuple, list] = {}  # branch names -> the parameters _stacked's key reads
 
     def vertex_inputs(self, mu: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """(..., V, 2) vertices mu and scales b in metres -> (..., V, 4 or 2) what Uncer_enc reads per vertex."""
@@ -150,8 +151,10 @@ class UncertaintyFusion(nn.Module):
         biases (branches, 1, out), and their LayerNorm's (weight, bias) or None; cached while no
         parameter changes (an optimiser step or a load bumps a tensor's version)."""
         attention, norms = [self.combine[name] for name in names], [self.norm[name] for name in names]
-        params = [p for module in attention + norms for p in module.parameters()]
-        key = (tuple(names), tuple((p.data_ptr(), p._version) for p in params))
+        names = tuple(names)
+        if names not in self._stacked_params:  # walking the modules' parameters took a tenth of the merged call
+            self._stacked_params[names] = [p for module in attention + norms for p in module.parameters()]
+        key = (names, tuple((p.data_ptr(), p._version) for p in self._stacked_params[names]))
         if self._stacked_cache is None or self._stacked_cache[0] != key:
             with torch.no_grad():
                 layers = tuple((torch.stack([getattr(a, layer).weight for a in attention]).transpose(1, 2).contiguous(),
