@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uniuncer_mini.allocator import keep_freed_memory
 from uniuncer_mini.evaluation.metrics import world_statistics
 from uniuncer_mini.files import write_json
 from uniuncer_mini.world.config import WorldConfig
@@ -46,6 +47,7 @@ def main():
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks/world_speed.json"))
     args = parser.parse_args()
+    keep_freed_memory()  # as a run and the world's command line do (uniuncer_mini/allocator.py)
     cfg = WorldConfig()
     t0 = time.perf_counter()
     data = generate(cfg, args.scenes, seed=0, workers=args.workers, progress=False)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..allocator import keep_freed_memory
 from ..evaluation import two_stage
 from ..evaluation.evaluate import efficiency, evaluate, recalibration_factors
 from ..evaluation.metrics import HARD_PREFIX
@@ -132,6 +133,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
             (run_dir / name).unlink(missing_ok=True)
         write_json(run_dir / "config.json", cfg.to_dict())
     torch.set_num_threads(cfg.threads or int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1))
+    keep_freed_memory()  # up to a tenth of a training step was page faults (allocator.py)
     t_start = time.perf_counter()
     data = datasets(cfg, progress)
     t_data = time.perf_counter()

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..allocator import keep_freed_memory
 from ..files import atomic_write
 from .config import SPLITS, ConfigError, WorldConfig
 from .observe import observe
@@ -183,6 +184,7 @@ def main(argv=None) -> int:
         parser.error(f"--config {args.config}: {err}")
     except ConfigError as err:
         parser.error(str(err))
+    keep_freed_memory()  # the workers are forked from here and inherit it (allocator.py)
     data = generate(cfg, args.scenes, args.seed, args.split, workers=args.workers)
     save(data, args.out, {"world": cfg.to_dict(), "seed": args.seed, "split": args.split, "n_scenes": args.scenes},
          compress=not args.no_compress)
