@@ -1,4 +1,4 @@
-"""What the timing probes share: functions timed side by side in one process."""
+"""What the benchmarks and the timing probes share: functions timed side by side in one process."""
 import time
 
 import numpy as np

@@ -151,7 +151,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
             return
         steps_per_epoch = -(-n // bs)
         groups, max_lr = _parameter_groups(parameters, b_pathway, schedule["lr"], b_lr_scale)
-        optimiser = torch.optim.AdamW(groups, lr=schedule["lr"], weight_decay=1e-2)
+        optimiser = adamw(groups, schedule["lr"])
         scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=max_lr,
                                                         total_steps=n_epochs * steps_per_epoch, pct_start=0.1)
         if done:
@@ -202,6 +202,15 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     if checkpoint == "best":
         model.load_state_dict(log["best_state"])
     return {"history": log["history"], "best_val_l2_avg": log["best"], "steps": log["step"]}
+
+
+def adamw(parameters, lr: float) -> torch.optim.AdamW:
+    """The optimiser of every training stage. foreach: each update a few ops over all parameters
+    instead of about ten per tensor (torch's default on a CPU), the same values to the bit, a step
+    of AdamW 13 -> 9 ms for the quick preset's model (results/reference/probes/fused_adamw.py).
+    fused (3 ms) rounds differently, and a run resumed with it mid-stage went on differently from
+    one never stopped (tests/test_run.py's interrupted run), so not fused."""
+    return torch.optim.AdamW(parameters, lr=lr, weight_decay=1e-2, foreach=True)
 
 
 def _parameter_groups(parameters: list, b_pathway: list, lr: float, b_lr_scale: float):

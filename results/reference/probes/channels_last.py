@@ -10,10 +10,12 @@ take the raster as it comes (the model as it was before commit "channels-last co
 """
 import copy
 import sys
+from pathlib import Path
 
 import torch
 
-from timing import interleaved  # beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
+from timing import interleaved  # noqa: E402  (benchmarks/timing.py)
 from uniuncer_mini.experiment.run import build_model, datasets
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.interface import to_batch

@@ -12,11 +12,14 @@ Training keeps the per-branch path: this probe's first version (commit 5ee7b1b) 
 layout at batch 32 with gradients, forward + backward, at 1.22 times the per-branch one (1.17 with
 the branches' rows laid out branch-major, as `_fuse_merged` does, measured 2026-12-22).
 """
+import sys
+from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from timing import interleaved  # beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
+from timing import interleaved  # noqa: E402  (benchmarks/timing.py)
 from uniuncer_mini.experiment.run import build_model, datasets
 from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models.fusion import UncertaintyFusion
