@@ -267,6 +267,26 @@ def test_hungarian_matching_equals_brute_force():
         assert sum(cost[qi, column[si]] for qi, si in zip(q, s)) == pytest.approx(best, abs=1e-5)
 
 
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_a_batch_is_matched_as_each_sample_alone(symmetric):
+    """match computes the batch's costs in one call, padding slots included; every sample's
+    matching equals its own (a batch of one, which the brute-force test checks), a sample with
+    no object included, and its costs over its real slots equal vertex_cost on them bit for bit."""
+    g = torch.Generator().manual_seed(5)
+    B, Q, G = 6, 7, 5
+    logits, pred = torch.randn(B, Q, 4, generator=g), torch.randn(B, Q, 3, 2, generator=g) * 3
+    gt = torch.randn(B, G, 3, 2, generator=g) * 3
+    gt_class = torch.where(torch.rand(B, G, generator=g) < 0.6, torch.randint(0, 3, (B, G), generator=g), -1)
+    gt_class[0] = -1
+    batched = match(logits, pred, gt_class, gt, symmetric)
+    assert len(batched[0][0]) == 0
+    for i, (q, s, rev) in enumerate(batched):
+        (q1, s1, rev1), = match(logits[i:i + 1], pred[i:i + 1], gt_class[i:i + 1], gt[i:i + 1], symmetric)
+        assert np.array_equal(q, q1) and np.array_equal(s, s1) and np.array_equal(rev, rev1)
+        slots = torch.nonzero(gt_class[i] >= 0).squeeze(1)
+        assert torch.equal(vertex_cost(pred, gt, symmetric)[0][i][:, slots], vertex_cost(pred[i], gt[i, slots], symmetric)[0])
+
+
 def test_oracle_fusion_receives_the_true_scale(scenes, monkeypatch):
     model = _model(scenes, s_uncer=True, d_uncer=True, uncertainty_source="oracle")
     batch = to_batch(scenes, slice(0, 2))

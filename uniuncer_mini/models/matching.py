@@ -14,12 +14,12 @@ CLASS_WEIGHT = 2.0  # cost of a probability 1 of the wrong class, relative to 1 
 
 
 def vertex_cost(pred: torch.Tensor, gt: torch.Tensor, symmetric: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """L1 cost (Q, G) between predicted (Q, V, 2) and true (G, V, 2) vertices, and (Q, G) True where
-    the reversed order of the true vertices was cheaper."""
-    cost = (pred[:, None] - gt[None]).abs().mean(dim=(-1, -2))
+    """L1 cost (..., Q, G) between predicted (..., Q, V, 2) and true (..., G, V, 2) vertices, and
+    (..., Q, G) True where the reversed order of the true vertices was cheaper."""
+    cost = (pred[..., :, None, :, :] - gt[..., None, :, :, :]).abs().mean(dim=(-1, -2))
     if not symmetric:
         return cost, torch.zeros_like(cost, dtype=torch.bool)
-    reverse = (pred[:, None] - gt.flip(-2)[None]).abs().mean(dim=(-1, -2))
+    reverse = (pred[..., :, None, :, :] - gt.flip(-2)[..., None, :, :, :]).abs().mean(dim=(-1, -2))
     return torch.minimum(cost, reverse), reverse < cost
 
 
@@ -28,20 +28,23 @@ def match(logits: torch.Tensor, vertices: torch.Tensor, gt_class: torch.Tensor, 
     """For each sample: (query index, gt slot index, reversed) of the optimal one-to-one matching.
 
     logits (B, Q, C+1) with the last class "no object"; vertices (B, Q, V, 2); gt_class (B, G) with
-    -1 padding; gt_vertices (B, G, V, 2)."""
-    out = []
+    -1 padding; gt_vertices (B, G, V, 2). The costs of the whole batch, padding slots included, in
+    one call (per sample they were a twelfth of a training step's time in small ops); each
+    sample's assignment then reads its own slots' columns."""
     with torch.no_grad():
         prob = logits.softmax(-1)
-        for i in range(len(logits)):
-            slots = torch.nonzero(gt_class[i] >= 0).squeeze(1)
-            if len(slots) == 0:
-                out.append((np.zeros(0, int), np.zeros(0, int), np.zeros(0, bool)))
-                continue
-            cls = gt_class[i, slots].long()
-            geo, rev = vertex_cost(vertices[i], gt_vertices[i, slots], symmetric)
-            cost = geo - CLASS_WEIGHT * prob[i][:, cls]
-            q, g = linear_sum_assignment(cost.numpy())
-            out.append((q, slots[g].numpy(), rev[q, g].numpy()))
+        geo, reversed_ = vertex_cost(vertices, gt_vertices, symmetric)                      # (B, Q, G)
+        slot_class = gt_class.clamp(min=0).long()[:, None].expand(-1, logits.shape[1], -1)   # padding reads class 0
+        cost = (geo - CLASS_WEIGHT * prob.gather(-1, slot_class)).numpy()
+        reversed_, valid = reversed_.numpy(), (gt_class >= 0).numpy()
+    out = []
+    for i in range(len(cost)):
+        slots = np.flatnonzero(valid[i])
+        if len(slots) == 0:
+            out.append((np.zeros(0, int), np.zeros(0, int), np.zeros(0, bool)))
+            continue
+        q, g = linear_sum_assignment(cost[i][:, slots])
+        out.append((q, slots[g], reversed_[i][q, slots[g]]))
     return out
 
 
