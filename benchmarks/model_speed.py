@@ -33,6 +33,17 @@ FULL = dict(s_uncer=True, d_uncer=True, uncer_gate=True)
 PEAK_N, PEAK_PRODUCTS = 1024, 5   # the peak: fp32 n x n matrix products, this many per timed call
 
 
+def quick_model(threads: int, **fields):
+    """(the quick preset's model with RunConfig fields set, a training batch of the preset's size),
+    as a run trains it: the allocator setting, `threads` torch threads, seed 0 (the timing probes)."""
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    cfg = RunConfig(preset="quick", **fields)
+    data = datasets(cfg, progress=False)
+    return build_model(cfg, data["train"]), to_batch(data["train"], slice(0, cfg.resolved("batch_size")))
+
+
 def train_step(model, batch: dict):
     """(one training step as a function: forward, losses, backward, AdamW update as training makes it; its FLOPs)."""
     model.train()

@@ -207,7 +207,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
 def adamw(parameters, lr: float) -> torch.optim.AdamW:
     """The optimiser of every training stage. foreach: each update a few ops over all parameters
     instead of about ten per tensor (torch's default on a CPU), the same values to the bit, a step
-    of AdamW 13 -> 9 ms for the quick preset's model (results/reference/probes/fused_adamw.py).
+    of AdamW 13-15 -> 9-10 ms for the quick preset's model (results/reference/probes/fused_adamw.py).
     fused (3 ms) rounds differently, and a run resumed with it mid-stage went on differently from
     one never stopped (tests/test_run.py's interrupted run), so not fused."""
     return torch.optim.AdamW(parameters, lr=lr, weight_decay=1e-2, foreach=True)

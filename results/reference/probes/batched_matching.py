@@ -13,13 +13,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
-from model_speed import FULL, train_step  # noqa: E402  (benchmarks/)
+from model_speed import FULL, quick_model, train_step  # noqa: E402  (benchmarks/)
 from timing import interleaved  # noqa: E402
-from uniuncer_mini.allocator import keep_freed_memory
-from uniuncer_mini.experiment.run import build_model, datasets
-from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models import model as model_module
-from uniuncer_mini.models.interface import to_batch
 from uniuncer_mini.models.matching import match
 
 
@@ -29,14 +25,8 @@ def per_sample(logits, vertices, gt_class, gt_vertices, symmetric):
 
 
 def main():
-    torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
-    keep_freed_memory()
-    torch.manual_seed(0)
-    cfg = RunConfig(preset="quick", **FULL)
-    data = datasets(cfg, progress=False)
-    batched = build_model(cfg, data["train"])
+    batched, batch = quick_model(int(sys.argv[1]) if len(sys.argv) > 1 else 1, **FULL)
     looped = copy.deepcopy(batched)
-    batch = to_batch(data["train"], slice(0, cfg.resolved("batch_size")))
     with torch.no_grad():
         out = batched._perceive(batch["raster"])
     args = [(out["map_logits"], out["map_mu"], batch["map_class"], batch["map_points"], True),

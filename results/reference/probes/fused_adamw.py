@@ -13,25 +13,15 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
-from model_speed import FULL  # noqa: E402  (benchmarks/)
+from model_speed import FULL, quick_model  # noqa: E402  (benchmarks/)
 from timing import interleaved  # noqa: E402
-from uniuncer_mini.allocator import keep_freed_memory
-from uniuncer_mini.experiment.run import build_model, datasets
-from uniuncer_mini.experiment.runconfig import RunConfig
-from uniuncer_mini.models.interface import to_batch
 from uniuncer_mini.models.losses import losses
 
 VARIANTS = {"loop": {"foreach": False}, "foreach": {"foreach": True}, "fused": {"fused": True}}
 
 
 def main():
-    torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
-    keep_freed_memory()
-    torch.manual_seed(0)
-    cfg = RunConfig(preset="quick", **FULL)
-    data = datasets(cfg, progress=False)
-    model = build_model(cfg, data["train"])
-    batch = to_batch(data["train"], slice(0, cfg.resolved("batch_size")))
+    model, batch = quick_model(int(sys.argv[1]) if len(sys.argv) > 1 else 1, **FULL)
     copies, steps, updates = {}, {}, {}
     for name, kwargs in VARIANTS.items():
         m = copies[name] = copy.deepcopy(model).train()
