@@ -39,5 +39,6 @@ def test_a_freed_block_comes_back_without_page_faults():
     first, again = keep["faults"]
     assert first > 0 and again < first / 10             # kept: the same pages, already there
 
+
 def test_is_idempotent():
     assert keep_freed_memory() == keep_freed_memory()

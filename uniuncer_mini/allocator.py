@@ -14,7 +14,6 @@ run or a world worker reaches anyway.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 
 M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3   # mallopt's parameters (malloc.h)
 SETTINGS = ((M_MMAP_THRESHOLD, 32 << 20), (M_TRIM_THRESHOLD, 1 << 30), (M_TOP_PAD, 64 << 20))
@@ -23,9 +22,8 @@ SETTINGS = ((M_MMAP_THRESHOLD, 32 << 20), (M_TRIM_THRESHOLD, 1 << 30), (M_TOP_PA
 def keep_freed_memory() -> bool:
     """Set SETTINGS with mallopt for this process (and the processes it forks from now on); True
     where it took effect, False where the C library is not glibc (nothing changes there)."""
-    name = ctypes.util.find_library("c")
-    try:
-        mallopt = ctypes.CDLL(name).mallopt
-    except (OSError, AttributeError, TypeError):  # no C library found, or one without mallopt (not glibc)
+    try:  # the symbols the process already has, libc's among them: no library search (which runs a subprocess)
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # a C library without mallopt (not glibc)
         return False
     return all(mallopt(parameter, value) == 1 for parameter, value in SETTINGS)
