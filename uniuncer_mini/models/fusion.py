@@ -124,23 +124,31 @@ class UncertaintyFusion(nn.Module):
         n = max(sizes)
         h = self.vertex_layer(self.vertex_inputs(torch.cat([m.flatten(1, 2) for m in mu], 1),
                                                  torch.cat([s.flatten(1, 2) for s in b], 1)))
-        pooled = [part.unflatten(1, (size, v)).amax(-2)
-                  for part, size, v in zip(h.split([s * v for s, v in zip(sizes, vertices)], 1), sizes, vertices)]
-        features = self.element_layer(F.relu(torch.cat(pooled, 1))).split(sizes, 1)
-        # (branches, B * (n + 1), d) keys: the null key, the branch's features, zeros up to n; (branches, B * n, d)
-        # queries, zeros up to n; (branches * B, 1, 1, n + 1) mask: the null key, the branch's keep, False up to n
-        keys = torch.stack([F.pad(f, (0, 0, 1, n - size)) for f, size in zip(features, sizes)]).view(nb, -1, d)
-        x = torch.stack([F.pad(q, (0, 0, 0, n - size)) if size < n else q for q, size in zip(queries, sizes)]).view(nb, -1, d)
-        keep = [queries[0].new_ones(B, size, dtype=torch.bool) if k is None else k for k, size in zip(keep, sizes)]
-        mask = torch.stack([F.pad(F.pad(k, (0, n - size), value=False) if size < n else k, (1, 0), value=True)
-                            for k, size in zip(keep, sizes)])
+        # (branches, B, n + 1, d) keys: slot 0 the null key, then the branch's elements, padding up to n.
+        # Each branch's max over its vertices is written into its slots, and the element layer runs
+        # over every slot: the padding's features (the layer's bias) are masked out below
+        pooled = h.new_zeros(nb, B, n + 1, d)
+        for i, (part, size, v) in enumerate(zip(h.split([s * v for s, v in zip(sizes, vertices)], 1), sizes, vertices)):
+            torch.amax(part.unflatten(1, (size, v)), -2, out=pooled[i, :, 1:size + 1])
+        keys = self.element_layer(pooled.relu_())
+        keys[:, :, 0].zero_()
+        # (branches, B, 1, n + 1) attention bias: 0 for the null key and kept elements, -inf elsewhere
+        bias = h.new_full((nb, B, 1, n + 1), float("-inf"))
+        bias[..., 0].zero_()
+        x = h.new_zeros(nb, B, n, d)  # (branches, B, n, d) queries, zeros up to n (dropped at the end)
+        for i, (q, k, size) in enumerate(zip(queries, keep, sizes)):
+            x[i, :, :size] = q
+            if k is None:
+                bias[i, :, 0, 1:size + 1].zero_()
+            else:
+                bias[i, :, 0, 1:size + 1].masked_fill_(k, 0.0)
         (wq, bq), (wkv, bkv), (wo, bo), norm = self._stacked(names)
         heads = self.combine[names[0]].heads
+        x = x.view(nb, B * n, d)
         q = torch.baddbmm(bq, x, wq).view(nb * B, n, heads, -1).transpose(1, 2)
-        k, v = torch.baddbmm(bkv, keys, wkv).view(nb * B, n + 1, 2, heads, -1).permute(2, 0, 3, 1, 4)
-        mask = mask.view(nb * B, 1, 1, n + 1)
-        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=mask).transpose(1, 2).reshape(nb, B * n, d)
-        out = torch.baddbmm(x, attended, wo) + bo
+        k, v = torch.baddbmm(bkv, keys.view(nb, -1, d), wkv).view(nb * B, n + 1, 2, heads, -1).permute(2, 0, 3, 1, 4)
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=bias.view(nb * B, 1, 1, n + 1))
+        out = torch.baddbmm(x, attended.transpose(1, 2).reshape(nb, B * n, d), wo) + bo
         if norm is not None:
             out = torch.addcmul(norm[1], F.layer_norm(out, (d,), eps=self.norm[names[0]].eps), norm[0])
         out = out.view(nb, B, n, d)

@@ -30,7 +30,7 @@ class UncertaintyGate(nn.Module):
         with none pools to 0) -> gate (B, T) for "temporal", (B, T, L) for "ego" (history-major)."""
         logits = self.attn(queries)
         if keep is not None:
-            logits = logits.masked_fill(~keep[..., None], float("-inf"))
+            logits = torch.where(keep[..., None], logits, float("-inf"))
         alpha = torch.nan_to_num(torch.softmax(logits, dim=1))  # (B, N, 1); all masked -> 0
         context = (alpha * queries).sum(dim=1)
         g = torch.sigmoid(self.gate(context))
