@@ -265,13 +265,24 @@ def _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l
     """Gap (m) along each vehicle's path to the nearest obstacle of its scene inside its corridor,
     and that obstacle's speed along the path. win_pts (N, K, 2) are path points ahead of each vehicle."""
     pv, po = lay.pair_vehicle, lay.pair_obstacle
-    dx = win_pts[pv, :, 0] - obs_xy[po, 0, None]
-    dy = win_pts[pv, :, 1] - obs_xy[po, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (pairs, K)
-    k = d2.argmin(axis=1)
-    along = win[pv, k] * PATH_STEP - s[pv]
-    inside = (np.sqrt(d2.min(axis=1)) < half_width[pv] + obs_half_w[po]) & (along > 0) & ~lay.pair_self
-    gaps = np.where(inside, along - half_length[pv] - obs_half_l[po], np.inf)
+    reach = half_width[pv] + obs_half_w[po]
+    # only pairs whose obstacle is within reach of the bounding box of the vehicle's window can be
+    # inside (about 1 in 13): the box's distance is, rounding included, at most that of any of its
+    # points, so the pairs left out are exactly those the full test finds outside
+    o = obs_xy[po]
+    outside_box = np.maximum(np.maximum(win_pts.min(1)[pv] - o, o - win_pts.max(1)[pv]), 0.0)
+    near = np.flatnonzero((np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < reach)
+                          & ~lay.pair_self)
+    pn, on = pv[near], po[near]
+    dx = win_pts[pn, :, 0] - obs_xy[on, 0, None]
+    dy = win_pts[pn, :, 1] - obs_xy[on, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (near pairs, K)
+    k = np.zeros(len(pv), int)
+    k[near] = k_near = d2.argmin(axis=1)
+    along = win[pn, k_near] * PATH_STEP - s[pn]
+    inside = (np.sqrt(d2[np.arange(len(near)), k_near]) < reach[near]) & (along > 0)
+    gaps = np.full(len(pv), np.inf)
+    gaps[near[inside]] = along[inside] - half_length[pn[inside]] - obs_half_l[on[inside]]
     gap = np.minimum.reduceat(gaps, lay.pair_start)
     # the first obstacle (in order) at that gap, as argmin over a scene's obstacles would pick
     j = np.minimum.reduceat(np.where(gaps == gap[pv], np.arange(len(gaps)), len(gaps)), lay.pair_start)
@@ -298,15 +309,20 @@ def _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs
     pts = (obs_xy[watched, None] + taus[:, None] * obs_vel[watched, None]).reshape(-1, 2)
     reach = (np.maximum(v[ego], 4.0)[:, None] * (taus + 1.0) + 6.0)[scene, np.tile(np.arange(len(taus)), len(watched))]
     e = ego[scene]
-    dx = win_pts[e, :, 0] - pts[:, 0, None]
-    dy = win_pts[e, :, 1] - pts[:, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (points, K)
-    along = win[e, d2.argmin(axis=1)] * PATH_STEP - s[e]
-    inside = ((np.sqrt(d2.min(axis=1)) < half_width[scene] + obs_half_w[watched].repeat(len(taus)))
-              & (along > 0) & (along < reach))
-    gaps = np.where(inside, along - half_length[scene] - obs_half_l[watched].repeat(len(taus)), np.inf)
+    touch = half_width[scene] + obs_half_w[watched].repeat(len(taus))
+    # the points within reach of the box around the expert's window, as in _corridor_gaps
+    outside_box = np.maximum(np.maximum(win_pts.min(1)[e] - pts, pts - win_pts.max(1)[e]), 0.0)
+    near = np.flatnonzero(np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < touch)
+    en = e[near]
+    dx = win_pts[en, :, 0] - pts[near, 0, None]
+    dy = win_pts[en, :, 1] - pts[near, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (near points, K)
+    k = d2.argmin(axis=1)
+    along = win[en, k] * PATH_STEP - s[en]
+    inside = (np.sqrt(d2[np.arange(len(near)), k]) < touch[near]) & (along > 0) & (along < reach[near])
+    hit = near[inside]
     nearest = np.full(len(ego), np.inf)
-    np.minimum.at(nearest, scene, gaps)
+    np.minimum.at(nearest, scene[hit], along[inside] - half_length[scene[hit]] - obs_half_l[watched].repeat(len(taus))[hit])
     return np.maximum(nearest, 0.05)
 
 
