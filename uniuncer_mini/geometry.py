@@ -42,8 +42,8 @@ def polygons_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     corners' mean) are apart cannot intersect and skip the test."""
     a, b = np.broadcast_arrays(a, b)
     ca, cb = a.mean(-2), b.mean(-2)
-    reach = np.linalg.norm(a - ca[..., None, :], axis=-1).max(-1) + np.linalg.norm(b - cb[..., None, :], axis=-1).max(-1)
-    near = np.linalg.norm(ca - cb, axis=-1) <= reach + 1e-9
+    reach = vector_lengths(a - ca[..., None, :]).max(-1) + vector_lengths(b - cb[..., None, :]).max(-1)
+    near = vector_lengths(ca - cb) <= reach + 1e-9
     overlap = np.zeros(a.shape[:-2], dtype=bool)
     if near.any():
         overlap[near] = _separating_axes_overlap(a[near], b[near])
@@ -73,7 +73,7 @@ def yaw_from_trajectory(traj: np.ndarray) -> np.ndarray:
     # the last waypoint: backward difference
     diff[..., -1, :] = full[..., -1, :] - full[..., -2, :]
     yaw = np.arctan2(diff[..., 1], diff[..., 0])
-    still = np.linalg.norm(traj[..., -1, :] - traj[..., 0, :], axis=-1) < 0.5
+    still = vector_lengths(traj[..., -1, :] - traj[..., 0, :]) < 0.5
     return np.where(still[..., None], 0.0, yaw)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import (NEXT_CORNER, box_corners, box_to_vertices, padded_lengths, padded_slices, resample_padded,
-                        to_frame, wrap_angle)
+                        to_frame, vector_lengths, wrap_angle)
 from .config import WorldConfig
 from .roads import MAP_CLASSES
 from .scenario import CURRENT, RawScene
@@ -122,8 +122,8 @@ def _drivable(polygons, origin, yaw0, reach=80.0):
     out = np.zeros((MAX_DRIVABLE, DRIVABLE_POINTS, 2), np.float32)
     count = np.zeros(MAX_DRIVABLE, np.int16)
     polys = [to_frame(p, origin, yaw0) for p in polygons]
-    polys = [p[np.linalg.norm(p, axis=1) < reach] if len(p) > 8 else p for p in polys]
-    polys = sorted([p for p in polys if len(p) >= 3], key=lambda p: np.linalg.norm(p, axis=1).min())[:MAX_DRIVABLE]
+    polys = [p[vector_lengths(p) < reach] if len(p) > 8 else p for p in polys]
+    polys = sorted([p for p in polys if len(p) >= 3], key=lambda p: vector_lengths(p).min())[:MAX_DRIVABLE]
     for k, p in enumerate(polys):
         p = _simplify(p, DRIVABLE_POINTS)
         out[k, :len(p)], out[k, len(p):], count[k] = p, p[-1], len(p)
@@ -147,7 +147,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     poses = np.concatenate([to_frame(raw.agents[..., :2], origin, yaw0), wrap_angle(raw.agents[..., 2:3] - yaw0)], -1)
     speed = raw.agents[:, CURRENT, 3]
     keep = np.flatnonzero(_in_bev(cfg, poses[:, CURRENT, :2]))
-    keep = keep[np.argsort(np.linalg.norm(poses[keep, CURRENT, :2], axis=1))][:A]
+    keep = keep[np.argsort(vector_lengths(poses[keep, CURRENT, :2]))][:A]
     n = len(keep)
     boxes = np.concatenate([poses[keep, CURRENT, :2], raw.sizes[keep], poses[keep, CURRENT, 2:3]], 1)
     verts = box_to_vertices(boxes)                                    # (n, 5, 2)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions
+from ..geometry import ego_box_corners, points_in_any_polygon, to_frame, trajectory_collisions, vector_lengths
 from .config import LAYOUTS, WorldConfig
 from .roads import BUILDERS, LANE_WIDTH, RoadMap
 from .traffic import (CLASS_SIZE, DT, N_RECORDS, PATH_STEP, Traffic, Vehicle, Walker, build_path, lane_change_path,
@@ -49,7 +49,24 @@ def _route(road: RoadMap, lane: int, rng, depth: int = 4) -> list[int]:
 
 
 def _point_s(path: np.ndarray, point: np.ndarray) -> float:
-    return float(np.argmin(np.linalg.norm(path - point, axis=1)) * PATH_STEP)
+    return float(np.argmin(vector_lengths(path - point)) * PATH_STEP)
+
+
+def _pick(rng, options):
+    """rng.choice(options): the same draw from the same stream (one integers() call), without
+    Generator.choice's argument checks, which cost ten times the draw."""
+    return options[rng.integers(len(options))]
+
+
+VEHICLE_CLASSES = ("car", "truck", "cyclist")
+VEHICLE_CDF = np.cumsum([0.75, 0.13, 0.12])
+VEHICLE_CDF /= VEHICLE_CDF[-1]  # as Generator.choice(..., p=[0.75, 0.13, 0.12]) normalises its cumulative sum
+
+
+def _vehicle_class(rng) -> str:
+    """rng.choice(VEHICLE_CLASSES, p=[0.75, 0.13, 0.12]) as Generator.choice draws it: one random()
+    against the normalised cumulative sum."""
+    return VEHICLE_CLASSES[int(VEHICLE_CDF.searchsorted(rng.random(), side="right"))]
 
 
 def _size(cls: str, rng) -> tuple[float, float]:
@@ -114,9 +131,19 @@ def build_scenes(cfg: WorldConfig, rngs: list, split: str = "stage1", history: i
 
 def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float) -> _Draft:
     road = BUILDERS[LAYOUTS[layout]](rng)
+    built: dict[tuple, np.ndarray] = {}
+
+    def route_path(route: list[int]) -> np.ndarray:
+        """build_path of a route's lane centres, built once per route (vehicles of a lane share
+        routes; no path array is ever changed in place)"""
+        key = tuple(route)
+        if key not in built:
+            built[key] = build_path([road.lanes[k].centre for k in route])
+        return built[key]
+
     lane, s_lo, s_hi = road.ego_starts[rng.integers(len(road.ego_starts))]
     route = _route(road, lane, rng)
-    path = build_path([road.lanes[k].centre for k in route])
+    path = route_path(route)
     speed = road.speed_limit
     v0 = float(rng.uniform(0.6, 1.0)) * speed
     s_now = float(rng.uniform(s_lo, s_hi))
@@ -124,7 +151,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
     left, right = road.lanes[lane].neighbours
     if LAYOUTS[layout] in ("straight", "curve") and rng.random() < 0.25 and max(left, right) >= 0:
         target = left if (left >= 0 and (right < 0 or rng.random() < 0.5)) else right
-        path = lane_change_path(path, build_path([road.lanes[target].centre]), s_now + rng.uniform(0, 10),
+        path = lane_change_path(path, route_path([target]), s_now + rng.uniform(0, 10),
                                 max(15.0, 3.0 * v0))
     ego = Vehicle(path=path, s=s_start, v=v0, v_des=v0 * float(rng.uniform(1.0, 1.1)), width=1.85,
                   length=4.084, cls="car")
@@ -147,14 +174,14 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
         choices.append("cut_in")
     if n_groups:
         choices.append("light")
-    event = str(rng.choice(choices)) if rng.random() < cfg.event_rate else "none"
+    event = _pick(rng, choices) if rng.random() < cfg.event_rate else "none"
     t_event = float(rng.uniform(-1.0, 0.5))
 
     # background traffic along every lane near the ego, keeping the ego's own corridor clear
     for lane_id, ln in enumerate(road.lanes):
         if ln.turn:  # no spawning inside junctions
             continue
-        dist = np.linalg.norm(ln.centre - ego_now, axis=1)
+        dist = vector_lengths(ln.centre - ego_now)
         near = np.flatnonzero(dist < 60)
         if not len(near):
             continue
@@ -165,16 +192,16 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
             rel = _point_s(path, point) - s_start if own else None
             clear = not own or rel < -14 or rel > 30 + 1.5 * v0
             if clear and (ln.stop_s is None or s_pos < ln.stop_s - 3):
-                cls = str(rng.choice(["car", "truck", "cyclist"], p=[0.75, 0.13, 0.12]))
+                cls = _vehicle_class(rng)
                 v_des = (5.0 if cls == "cyclist" else speed * (0.85 if cls == "truck" else 1.0)) * float(rng.uniform(0.8, 1.1))
                 veh_route = _route(road, lane_id, rng)
-                veh_path = build_path([road.lanes[k].centre for k in veh_route])
+                veh_path = route_path(veh_route)
                 veh = _vehicle(veh_path, s_pos, cls, rng, v_des)
                 ln_left, ln_right = ln.neighbours
                 if rng.random() < cfg.lane_change_rate and max(ln_left, ln_right) >= 0 and not own:
                     tgt = ln_left if ln_left >= 0 else ln_right
                     if tgt not in route:
-                        veh.path = lane_change_path(veh_path, build_path([road.lanes[tgt].centre]),
+                        veh.path = lane_change_path(veh_path, route_path([tgt]),
                                                     s_pos + rng.uniform(5, 30), 3.0 * v_des)
                 _stop_on_path(road, veh_route, veh)
                 vehicles.append(veh)
@@ -190,7 +217,7 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
         src = left if left >= 0 else right
         if src < 0:  # merge layout, ego on the main road: the cut-in comes from the ramp
             src = len(road.lanes) - 1 if lane != len(road.lanes) - 1 else road.lanes[lane].neighbours[0]
-        src_path = build_path([road.lanes[k].centre for k in _route(road, src, rng)])
+        src_path = route_path(_route(road, src, rng))
         s_src = _point_s(src_path, path[int(s_start)]) + float(rng.uniform(4, 14))
         veh = _vehicle(src_path, s_src, "car", rng, v0 * float(rng.uniform(0.8, 1.0)))
         veh.v = veh.v_des
@@ -212,22 +239,22 @@ def _draft(cfg: WorldConfig, rng, layout: int, perturb_ego: bool, t_start: float
                               walk_from=t_event, width=w, length=l))
 
     for walk in road.sidewalks:  # pedestrians strolling along the sidewalks
-        dist = np.linalg.norm(walk - ego_now, axis=1)
+        dist = vector_lengths(walk - ego_now)
         near = np.flatnonzero(dist[:-1] < 45)
         for _ in range(rng.poisson(cfg.pedestrian_rate) if len(near) else 0):
-            i = int(rng.choice(near))
+            i = int(_pick(rng, near))
             d = walk[i + 1] - walk[i]
             w, l = _size("pedestrian", rng)
-            walkers.append(Walker(start=walk[i], velocity=d / np.linalg.norm(d) * rng.uniform(0.8, 1.6) * rng.choice([-1, 1]),
+            walkers.append(Walker(start=walk[i], velocity=d / np.linalg.norm(d) * rng.uniform(0.8, 1.6) * _pick(rng, (-1, 1)),
                                   walk_from=t_start, width=w, length=l))
     n_walk = len(walkers)
     for _ in range(int(rng.integers(0, cfg.max_static_obstacles + 1))):
         walk = road.sidewalks[rng.integers(len(road.sidewalks))]
-        dist = np.linalg.norm(walk - ego_now, axis=1)
+        dist = vector_lengths(walk - ego_now)
         near = np.flatnonzero(dist < 40)
         if len(near):
             w, l = _size("obstacle", rng)
-            walkers.append(Walker(start=walk[int(rng.choice(near))], velocity=np.zeros(2), walk_from=np.inf, width=w, length=l))
+            walkers.append(Walker(start=walk[int(_pick(rng, near))], velocity=np.zeros(2), walk_from=np.inf, width=w, length=l))
 
     return _Draft(road, layout, event, Traffic(vehicles, walkers, lights, light_change), n_walk)
 

@@ -45,7 +45,7 @@ def noise_scale(cfg: WorldConfig, pts: np.ndarray, occluded: np.ndarray, hidden:
                 worn_paint: np.ndarray | None = None) -> np.ndarray:
     """Laplace scale (..., 2) per axis of vertices at pts (..., 2): grows with range, occlusion,
     hidden sides and worn paint, and is larger along the viewing ray (range error) than across it."""
-    r = np.linalg.norm(pts, axis=-1)
+    r = vector_lengths(pts)
     b = cfg.noise_mult * cfg.noise_base * (1 + cfg.noise_range_gain * r)
     b = b * (1 + cfg.occlusion_noise_gain * occluded) * (1 + cfg.hidden_side_gain * hidden)
     if worn_paint is not None:
