@@ -146,7 +146,8 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int
     cut = [v.path[f:f + keep] for v, f in zip(vehicles, first)]
     lengths = np.array([len(c) for c in cut])
     P = np.maximum.reduceat(lengths, lay.veh_start)[lay.scene_of_vehicle]  # each scene's longest stretch
-    paths = np.stack([np.concatenate([c, np.repeat(c[-1:], lengths.max() - len(c), 0)]) for c in cut])
+    longest = lengths.max()
+    paths = np.stack([np.concatenate([c, np.repeat(c[-1:], longest - len(c), 0)]) for c in cut])
     curv = np.zeros(paths.shape[:2])
     for n in np.unique(lengths):  # paths of one length at a time: each path's own ends count
         same = np.flatnonzero(lengths == n)
@@ -218,9 +219,13 @@ def simulate(traffics: list[Traffic], expert_margin: float = 0.8, n_records: int
         obs_vel = np.concatenate([vel, w_vel_all[step]])[lay.source]
         win = np.minimum(idx[:, None] + window, (P - 1)[:, None])     # (N, K)
         win_pts = paths[rows[:, None], win]                            # (N, K, 2)
-        gap, lead_v = _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
+        # each window's bounding box (N, 2) (one column at a time: a min over the middle axis of
+        # (N, K, 2) is fifteen times slower)
+        box = (np.stack([win_pts[..., 0].min(1), win_pts[..., 1].min(1)], 1),
+               np.stack([win_pts[..., 0].max(1), win_pts[..., 1].max(1)], 1))
+        gap, lead_v = _corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l,
                                      corridor_half_w, length / 2)
-        g_pred = _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
+        g_pred = _anticipated_gaps(lay, win_pts, box, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
                                    expert_half_w, length[ego] / 2, taus)
         closer = g_pred < gap[ego]
         gap[ego[closer]], lead_v[ego[closer]] = g_pred[closer], 0.0
@@ -261,16 +266,17 @@ def _vehicle_lights(traffic: Traffic, states: np.ndarray) -> np.ndarray:
     return np.where(group >= 0, states[:, np.maximum(group, 0)], 0)
 
 
-def _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length):
+def _corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length):
     """Gap (m) along each vehicle's path to the nearest obstacle of its scene inside its corridor,
-    and that obstacle's speed along the path. win_pts (N, K, 2) are path points ahead of each vehicle."""
+    and that obstacle's speed along the path. win_pts (N, K, 2) are path points ahead of each vehicle,
+    box their (lower, upper) corners (N, 2) each."""
     pv, po = lay.pair_vehicle, lay.pair_obstacle
     reach = half_width[pv] + obs_half_w[po]
     # only pairs whose obstacle is within reach of the bounding box of the vehicle's window can be
     # inside (about 1 in 13): the box's distance is, rounding included, at most that of any of its
     # points, so the pairs left out are exactly those the full test finds outside
     o = obs_xy[po]
-    outside_box = np.maximum(np.maximum(win_pts.min(1)[pv] - o, o - win_pts.max(1)[pv]), 0.0)
+    outside_box = np.maximum(np.maximum(box[0][pv] - o, o - box[1][pv]), 0.0)
     near = np.flatnonzero((np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < reach)
                           & ~lay.pair_self)
     pn, on = pv[near], po[near]
@@ -294,7 +300,7 @@ def _corridor_gaps(lay, win_pts, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l
     return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
 
 
-def _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
+def _anticipated_gaps(lay, win_pts, box, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
                       half_width, half_length, taus) -> np.ndarray:
     """(scenes,) the expert's gap along its path to where the other agents of its scene will be
     within 3 s (those not behind it), as static points within a reach growing with tau; only the
@@ -311,7 +317,7 @@ def _anticipated_gaps(lay, win_pts, win, s, xy, heading, v, obs_xy, obs_vel, obs
     e = ego[scene]
     touch = half_width[scene] + obs_half_w[watched].repeat(len(taus))
     # the points within reach of the box around the expert's window, as in _corridor_gaps
-    outside_box = np.maximum(np.maximum(win_pts.min(1)[e] - pts, pts - win_pts.max(1)[e]), 0.0)
+    outside_box = np.maximum(np.maximum(box[0][e] - pts, pts - box[1][e]), 0.0)
     near = np.flatnonzero(np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < touch)
     en = e[near]
     dx = win_pts[en, :, 0] - pts[near, 0, None]
