@@ -147,7 +147,26 @@ def curve(rng) -> RoadMap:
     return m
 
 
-def _junction(m: RoadMap, rng, arms: list, n_lanes: int, lights: bool, with_crossings: bool):
+_JUNCTIONS: dict[tuple, tuple] = {}  # _junction's arguments -> (the RoadMap it built, incoming, outgoing)
+
+
+def _junction(m: RoadMap, arms: list, n_lanes: int, lights: bool, with_crossings: bool):
+    """The junction's lanes and map elements put on the empty road map m: a junction is a function
+    of these arguments alone (it draws nothing), so each is built once per process and its lanes
+    and elements are shared by every scene that has it (nothing changes them once built).
+    Returns (incoming, outgoing) lane ids per arm."""
+    key = (tuple(map(tuple, arms)), n_lanes, lights, with_crossings)
+    if key not in _JUNCTIONS:
+        built = RoadMap(m.layout)
+        _JUNCTIONS[key] = (built, *_build_junction(built, arms, n_lanes, lights, with_crossings))
+    built, incoming, outgoing = _JUNCTIONS[key]
+    for name in ("lanes", "dividers", "boundaries", "crossings", "drivable", "sidewalks"):
+        setattr(m, name, list(getattr(built, name)))
+    m.n_light_groups = built.n_light_groups
+    return incoming, outgoing
+
+
+def _build_junction(m: RoadMap, arms: list, n_lanes: int, lights: bool, with_crossings: bool):
     """Arms meeting at the origin; each arm is a unit vector pointing away from the centre.
     Incoming lanes end at the box edge, outgoing ones start there; connectors join them."""
     w = LANE_WIDTH
@@ -192,7 +211,7 @@ def _junction(m: RoadMap, rng, arms: list, n_lanes: int, lights: bool, with_cros
 
 def intersection(rng) -> RoadMap:
     m = RoadMap("intersection")
-    incoming, _ = _junction(m, rng, [(-1, 0), (0, -1), (1, 0), (0, 1)], int(rng.integers(1, 3)),
+    incoming, _ = _junction(m, [(-1, 0), (0, -1), (1, 0), (0, 1)], int(rng.integers(1, 3)),
                             lights=True, with_crossings=True)
     m.ego_starts = [(lane, m.lanes[lane].stop_s - 18, m.lanes[lane].stop_s + 12) for lane in incoming[0]]
     m.speed_limit = float(rng.uniform(8, 13))
@@ -201,7 +220,7 @@ def intersection(rng) -> RoadMap:
 
 def t_junction(rng) -> RoadMap:
     m = RoadMap("t_junction")
-    incoming, _ = _junction(m, rng, [(-1, 0), (0, -1), (0, 1)], 1, lights=False,
+    incoming, _ = _junction(m, [(-1, 0), (0, -1), (0, 1)], 1, lights=False,
                             with_crossings=rng.random() < 0.5)
     side = incoming[0][0]  # the ego comes up the side road and turns onto the main road
     m.ego_starts = [(side, m.lanes[side].stop_s - 12, m.lanes[side].stop_s + 10)]
