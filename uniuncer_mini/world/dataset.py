@@ -96,18 +96,27 @@ def generate(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", 
     chunk = 50
     jobs = [(cfg, seed, split, range(a, min(n_scenes, a + chunk))) for a in range(0, n_scenes, chunk)]
     bar = tqdm(total=n_scenes, desc=f"world {split}", unit="scene", disable=not progress, mininterval=1.0)
-    parts = []
+    data: dict = {}
+
+    def put(part: dict, first: int):
+        """A chunk's arrays into the dataset's, allocated when the first chunk shows their shapes:
+        copied as they come, so no list of chunks and its concatenation (3 s and twice the
+        memory at 10 000 scenes) waits at the end."""
+        for k, v in part.items():
+            if k not in data:
+                data[k] = np.empty((n_scenes,) + v.shape[1:], v.dtype)
+            data[k][first:first + len(v)] = v
+
     if workers == 1:
         for job in jobs:
-            parts.append(_generate_chunk(job))
+            put(_generate_chunk(job), job[3].start)
             bar.update(len(job[3]))
     else:
         with ProcessPoolExecutor(workers) as pool:
             for part, job in zip(pool.map(_generate_chunk, jobs), jobs):
-                parts.append(part)
+                put(part, job[3].start)
                 bar.update(len(job[3]))
     bar.close()
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     data["scene_index"] = np.arange(n_scenes)
     return data
 
