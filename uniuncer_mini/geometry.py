@@ -118,7 +118,7 @@ def vector_lengths(v: np.ndarray) -> np.ndarray:
 def polyline_lengths(pts: np.ndarray) -> np.ndarray:
     """Cumulative arc length (N,) of a polyline (N, 2), starting at 0."""
     out = np.zeros(len(pts))
-    np.cumsum(vector_lengths(pts[1:] - pts[:-1]), out=out[1:])
+    vector_lengths(pts[1:] - pts[:-1]).cumsum(out=out[1:])
     return out
 
 
@@ -165,7 +165,7 @@ def padded_slices(flat: np.ndarray, starts: np.ndarray, n: np.ndarray) -> np.nda
 def padded_lengths(lines: np.ndarray) -> np.ndarray:
     """(L, N) polyline_lengths of each padded line (padded_slices), the same bits."""
     out = np.zeros(lines.shape[:2])
-    np.cumsum(vector_lengths(lines[:, 1:] - lines[:, :-1]), axis=1, out=out[:, 1:])
+    vector_lengths(lines[:, 1:] - lines[:, :-1]).cumsum(axis=1, out=out[:, 1:])
     return out
 
 
@@ -175,14 +175,14 @@ def resample_padded(lines: np.ndarray, n: np.ndarray, lengths: np.ndarray, point
     in a few calls for all of them."""
     rows = np.arange(len(lines))
     total = lengths[rows, n - 1]
-    starts = np.cumsum(points) - points
-    row = np.repeat(rows, points)
-    t = (np.arange(points.sum()) - np.repeat(starts, points)) * (total / (points - 1))[row]
+    starts = points.cumsum() - points
+    row = rows.repeat(points)
+    t = (np.arange(points.sum()) - starts.repeat(points)) * (total / (points - 1))[row]
     t[starts + points - 1] = total
     j = np.empty(len(t), np.int64)
     for r in rows:  # np.interp's search: the last vertex at or before each t
         part = slice(starts[r], starts[r] + points[r])
-        j[part] = np.searchsorted(lengths[r, :n[r]], t[part], side="right") - 1
+        j[part] = lengths[r, :n[r]].searchsorted(t[part], side="right") - 1
     at_end = j >= n[row] - 1
     j1 = np.where(at_end, j, j + 1)
     s0, y0 = lengths[row, j], lines[row, j]

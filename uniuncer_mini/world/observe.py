@@ -28,6 +28,13 @@ def driving_command(future_xy: np.ndarray) -> int:
     return 2 if right_offset >= 2 else (0 if right_offset <= -2 else 1)
 
 
+def _shifted(x: np.ndarray, by: int, axis: int = 0) -> np.ndarray:
+    """np.roll(x, by, axis) for by = +-1, without its Python overhead (the same elements)."""
+    head, tail = (slice(-1, None), slice(None, -1)) if by == 1 else (slice(1, None), slice(None, 1))
+    index = (slice(None),) * (axis % x.ndim)
+    return np.concatenate([x[index + (head,)], x[index + (tail,)]], axis)
+
+
 def _in_bev(cfg, pts, margin=0.0):
     return ((pts[..., 0] >= cfg.bev_x[0] - margin) & (pts[..., 0] <= cfg.bev_x[1] + margin) &
             (pts[..., 1] >= cfg.bev_y[0] - margin) & (pts[..., 1] <= cfg.bev_y[1] + margin))
@@ -40,11 +47,11 @@ def _polylines(cfg, lines, origin, yaw0, limit):
     if not lines:
         return []
     sizes = np.array([len(pts) for _, pts in lines])
-    starts = np.cumsum(sizes) - sizes
+    starts = sizes.cumsum() - sizes
     world_all = np.concatenate([pts for _, pts in lines])
     local_all = to_frame(world_all, origin, yaw0)                     # all lines in one call
     near_all = _in_bev(cfg, local_all, 3)
-    index = np.arange(len(near_all)) - np.repeat(starts, sizes)      # vertex index within its line
+    index = np.arange(len(near_all)) - starts.repeat(sizes)      # vertex index within its line
     first_near = np.minimum.reduceat(np.where(near_all, index, len(near_all)), starts)
     last_near = np.maximum.reduceat(np.where(near_all, index, -1), starts)
     # crossings repeat their first corner: kept whole where all of one lies inside the BEV
@@ -62,13 +69,13 @@ def _polylines(cfg, lines, origin, yaw0, limit):
         lengths = padded_lengths(cut)
         counts = np.maximum(2, np.ceil(lengths[np.arange(len(cut)), n - 1] / 1.0).astype(int) + 1)
         dense = resample_padded(cut, n, lengths, counts)              # clip_polyline's densify, 1 m apart
-        line = np.repeat(np.arange(len(cut)), counts)
+        line = np.arange(len(cut)).repeat(counts)
         inside = ((dense[:, 0] >= cfg.bev_x[0]) & (dense[:, 0] <= cfg.bev_x[1]) &
                   (dense[:, 1] >= cfg.bev_y[0]) & (dense[:, 1] <= cfg.bev_y[1]))
         new_line = np.ones(len(inside) + 1, bool)                     # a run never goes on into the next line
         new_line[1:-1] = line[1:] != line[:-1]
-        run_start = np.flatnonzero(inside & (new_line[:-1] | ~np.roll(inside, 1)))
-        run_stop = np.flatnonzero(inside & (new_line[1:] | ~np.roll(inside, -1))) + 1
+        run_start = np.flatnonzero(inside & (new_line[:-1] | ~_shifted(inside, 1)))
+        run_stop = np.flatnonzero(inside & (new_line[1:] | ~_shifted(inside, -1))) + 1
         keep = (run_stop - run_start - 1) * 1.0 >= 2.0                 # clip_polyline's min_length
         if keep.any():
             parts.append(_resampled(dense, run_start[keep], run_stop[keep] - run_start[keep]))
@@ -107,7 +114,7 @@ def _ego_status(ego: np.ndarray) -> np.ndarray:
 
 def _simplify(poly: np.ndarray, limit: int) -> np.ndarray:
     """Drop vertices where the outline runs straight on; keep corners; thin curved runs to fit `limit`."""
-    prev, nxt = np.roll(poly, 1, 0) - poly, np.roll(poly, -1, 0) - poly
+    prev, nxt = _shifted(poly, 1) - poly, _shifted(poly, -1) - poly
     turn = np.abs(np.arctan2(prev[:, 0] * nxt[:, 1] - prev[:, 1] * nxt[:, 0], (prev * nxt).sum(1)))
     bend = np.pi - turn                          # 0 where the outline goes straight on
     corner = bend > 0.3
@@ -153,7 +160,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     verts = box_to_vertices(boxes)                                    # (n, 5, 2)
     corners = verts[:, :4]
     sides = visible_sides(corners) if n else np.zeros((0, 4), bool)
-    corner_seen = sides | np.roll(sides, 1, axis=1)                   # a corner is seen if an adjacent side is
+    corner_seen = sides | _shifted(sides, 1, axis=1)                   # a corner is seen if an adjacent side is
     # a far side is hidden only behind a body at least 2 pixels wide: a pedestrian is one blob
     wide = raw.sizes[keep, 0] >= 2 * cfg.resolution
     hidden = np.concatenate([~corner_seen & wide[:, None], np.zeros((n, 1), bool)], 1)

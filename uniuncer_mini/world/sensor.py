@@ -191,9 +191,9 @@ class Raster:
             return
         d = b - a
         n = np.maximum(1, np.ceil(vector_lengths(d) / SAMPLE_SPACING).astype(int))
-        seg = np.repeat(np.arange(len(a)), n)
+        seg = np.arange(len(a)).repeat(n)
         n_seg = n[seg]
-        frac = (np.arange(len(seg)) - (np.cumsum(n) - n)[seg]) / n_seg
+        frac = (np.arange(len(seg)) - (n.cumsum() - n)[seg]) / n_seg
         pts = a[seg] + d[seg] * frac[:, None]
         wa = _per_item(weight_a, len(a))[seg]
         wb = wa if weight_b is None else _per_item(weight_b, len(a))[seg]
