@@ -186,15 +186,11 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
 
     # --- stop lines and lights ------------------------------------------------------------------
     stops, states, halt = [], [], []            # halt: world-frame stop lines whose light is red or yellow at t
-    for ln in road.lanes:
-        if ln.stop_s is None:
-            continue
-        i = int(np.searchsorted(ln.arc_length, ln.stop_s))
-        p, t = ln.centre[i], ln.centre[i + 1] - ln.centre[i]
-        nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t) * 1.75
-        world_seg = np.stack([p - nrm, p + nrm])
-        seg = to_frame(world_seg, origin, yaw0)
-        if _in_bev(cfg, seg).any() and len(stops) < MAX_STOP_LINES:
+    stop_lanes = [ln for ln in road.lanes if ln.stop_s is not None]
+    world_segs = np.array([ln.stop_segment for ln in stop_lanes]).reshape(-1, 2, 2)
+    local_segs = to_frame(world_segs, origin, yaw0)                  # every stop line in one call
+    for ln, world_seg, seg, seen in zip(stop_lanes, world_segs, local_segs, _in_bev(cfg, local_segs).any(1)):
+        if seen and len(stops) < MAX_STOP_LINES:
             state = raw.lights[:, ln.light_group] if ln.light_group >= 0 else np.full(len(raw.lights), -1)
             stops.append(seg)
             states.append(state)

@@ -33,6 +33,14 @@ class Lane:
         """(P,) cumulative length (m) along the centre line, 0 at its start."""
         return polyline_lengths(self.centre)
 
+    @cached_property
+    def stop_segment(self) -> np.ndarray:
+        """(2, 2) the stop line across the lane at stop_s (world frame), 3.5 m long."""
+        i = int(np.searchsorted(self.arc_length, self.stop_s))
+        p, t = self.centre[i], self.centre[i + 1] - self.centre[i]
+        nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t) * 1.75
+        return np.stack([p - nrm, p + nrm])
+
 
 @dataclass
 class RoadMap:
