@@ -1,0 +1,101 @@
+"""The world generator's fast paths against the straightforward code they replace: the same
+world to the bit (benchmarks/world_hashes.py checks the whole generator; these check each piece)."""
+import numpy as np
+import pytest
+
+from uniuncer_mini.world import roads, scenario, traffic
+from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.observe import _shifted
+from uniuncer_mini.world.traffic import PATH_STEP
+from uniuncer_mini.geometry import vector_lengths
+
+
+def all_pairs_corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length):
+    """traffic._corridor_gaps measuring every (vehicle, obstacle) pair against every window point."""
+    pv, po = lay.pair_vehicle, lay.pair_obstacle
+    dx = win_pts[pv, :, 0] - obs_xy[po, 0, None]
+    dy = win_pts[pv, :, 1] - obs_xy[po, 1, None]
+    d2 = dx * dx + dy * dy
+    k = d2.argmin(axis=1)
+    along = win[pv, k] * PATH_STEP - s[pv]
+    inside = (np.sqrt(d2.min(axis=1)) < half_width[pv] + obs_half_w[po]) & (along > 0) & ~lay.pair_self
+    gaps = np.where(inside, along - half_length[pv] - obs_half_l[po], np.inf)
+    gap = np.minimum.reduceat(gaps, lay.pair_start)
+    j = np.minimum.reduceat(np.where(gaps == gap[pv], np.arange(len(gaps)), len(gaps)), lay.pair_start)
+    rows = np.arange(len(s))
+    kj = np.minimum(k[j], win_pts.shape[1] - 2)
+    tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
+    tangent /= np.maximum(vector_lengths(tangent), 1e-9)[:, None]
+    lead_v = np.maximum((obs_vel[po[j]] * tangent).sum(1), 0.0)
+    return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
+
+
+def all_points_anticipated_gaps(lay, win_pts, box, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,
+                                half_width, half_length, taus):
+    """traffic._anticipated_gaps measuring every anticipated point against every window point."""
+    ego = lay.veh_start
+    watched = []
+    for e, o0, no in zip(ego, lay.obs_start, lay.n_obs):
+        others = o0 + 1 + np.arange(no - 1)
+        watched.append(others[((obs_xy[others] - xy[e]) @ heading[e]) > 0])
+    scene = np.repeat(np.arange(len(ego)), [len(w) * len(taus) for w in watched])
+    watched = np.concatenate(watched).astype(int)
+    pts = (obs_xy[watched, None] + taus[:, None] * obs_vel[watched, None]).reshape(-1, 2)
+    reach = (np.maximum(v[ego], 4.0)[:, None] * (taus + 1.0) + 6.0)[scene, np.tile(np.arange(len(taus)), len(watched))]
+    e = ego[scene]
+    dx = win_pts[e, :, 0] - pts[:, 0, None]
+    dy = win_pts[e, :, 1] - pts[:, 1, None]
+    d2 = dx * dx + dy * dy
+    along = win[e, d2.argmin(axis=1)] * PATH_STEP - s[e]
+    inside = ((np.sqrt(d2.min(axis=1)) < half_width[scene] + obs_half_w[watched].repeat(len(taus)))
+              & (along > 0) & (along < reach))
+    gaps = np.where(inside, along - half_length[scene] - obs_half_l[watched].repeat(len(taus)), np.inf)
+    nearest = np.full(len(ego), np.inf)
+    np.minimum.at(nearest, scene, gaps)
+    return np.maximum(nearest, 0.05)
+
+
+def test_traffic_with_the_pairs_in_reach_is_the_traffic_with_all_pairs(monkeypatch):
+    rngs = lambda: [np.random.default_rng([7, 0, i]) for i in range(24)]  # noqa: E731
+    fast = scenario.build_scenes(WorldConfig(), rngs())
+    monkeypatch.setattr(traffic, "_corridor_gaps", all_pairs_corridor_gaps)
+    monkeypatch.setattr(traffic, "_anticipated_gaps", all_points_anticipated_gaps)
+    reference = scenario.build_scenes(WorldConfig(), rngs())
+    for a, b in zip(fast, reference):
+        np.testing.assert_array_equal(a.ego, b.ego)
+        np.testing.assert_array_equal(a.agents, b.agents)
+        assert a.attempts == b.attempts
+
+
+@pytest.mark.parametrize("shape, axis", [((7,), 0), ((9, 2), 0), ((5, 4), 1), ((0, 4), 1), ((1,), 0)])
+def test_shifted_is_roll_by_one(shape, axis):
+    x = np.random.default_rng(0).normal(size=shape)
+    for by in (1, -1):
+        np.testing.assert_array_equal(_shifted(x, by, axis), np.roll(x, by, axis))
+
+
+def test_picks_are_generator_choice_on_the_same_stream():
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    near = np.arange(5, 45)
+    for _ in range(2000):
+        assert scenario._vehicle_class(a) == b.choice(["car", "truck", "cyclist"], p=[0.75, 0.13, 0.12])
+        assert scenario._pick(a, ("brake", "pedestrian", "cut_in")) == b.choice(["brake", "pedestrian", "cut_in"])
+        assert scenario._pick(a, near) == b.choice(near)
+    assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("builder", [roads.intersection, roads.t_junction])
+def test_a_shared_junction_is_the_junction_built_anew(builder, monkeypatch):
+    cached = [builder(np.random.default_rng(i)) for i in range(6)]
+    monkeypatch.setattr(roads, "_JUNCTIONS", {})
+    for i, road in enumerate(cached):
+        fresh = builder(np.random.default_rng(i))
+        roads._JUNCTIONS.clear()
+        assert [ln.successors for ln in road.lanes] == [ln.successors for ln in fresh.lanes]
+        assert (road.ego_starts, road.speed_limit, road.n_light_groups) == (fresh.ego_starts, fresh.speed_limit, fresh.n_light_groups)
+        for name in ("dividers", "boundaries", "crossings", "drivable", "sidewalks"):
+            for x, y in zip(getattr(road, name), getattr(fresh, name), strict=True):
+                np.testing.assert_array_equal(x, y)
+        for x, y in zip(road.lanes, fresh.lanes, strict=True):
+            np.testing.assert_array_equal(x.centre, y.centre)
+            assert (x.turn, x.stop_s, x.light_group) == (y.turn, y.stop_s, y.light_group)
