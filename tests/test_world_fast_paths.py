@@ -7,7 +7,6 @@ from uniuncer_mini.world import roads, scenario, traffic
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.observe import _shifted
 from uniuncer_mini.world.traffic import PATH_STEP
-from uniuncer_mini.geometry import vector_lengths
 
 
 def all_pairs_corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_half_l, half_width, half_length):
@@ -20,14 +19,7 @@ def all_pairs_corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half
     along = win[pv, k] * PATH_STEP - s[pv]
     inside = (np.sqrt(d2.min(axis=1)) < half_width[pv] + obs_half_w[po]) & (along > 0) & ~lay.pair_self
     gaps = np.where(inside, along - half_length[pv] - obs_half_l[po], np.inf)
-    gap = np.minimum.reduceat(gaps, lay.pair_start)
-    j = np.minimum.reduceat(np.where(gaps == gap[pv], np.arange(len(gaps)), len(gaps)), lay.pair_start)
-    rows = np.arange(len(s))
-    kj = np.minimum(k[j], win_pts.shape[1] - 2)
-    tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
-    tangent /= np.maximum(vector_lengths(tangent), 1e-9)[:, None]
-    lead_v = np.maximum((obs_vel[po[j]] * tangent).sum(1), 0.0)
-    return np.maximum(gap, 0.05), np.where(np.isfinite(gap), lead_v, 0.0)
+    return traffic._nearest_in_corridor(lay, gaps, k, win_pts, obs_vel)
 
 
 def all_points_anticipated_gaps(lay, win_pts, box, win, s, xy, heading, v, obs_xy, obs_vel, obs_half_w, obs_half_l,

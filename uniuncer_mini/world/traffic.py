@@ -289,10 +289,17 @@ def _corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_h
     inside = (np.sqrt(d2[np.arange(len(near)), k_near]) < reach[near]) & (along > 0)
     gaps = np.full(len(pv), np.inf)
     gaps[near[inside]] = along[inside] - half_length[pn[inside]] - obs_half_l[on[inside]]
+    return _nearest_in_corridor(lay, gaps, k, win_pts, obs_vel)
+
+
+def _nearest_in_corridor(lay, gaps, k, win_pts, obs_vel):
+    """(gap, lead speed) of each vehicle from the gaps (pairs,) of its pairs (inf: not in its
+    corridor) and the window point k (pairs,) nearest to each pair's obstacle."""
+    pv, po = lay.pair_vehicle, lay.pair_obstacle
     gap = np.minimum.reduceat(gaps, lay.pair_start)
     # the first obstacle (in order) at that gap, as argmin over a scene's obstacles would pick
     j = np.minimum.reduceat(np.where(gaps == gap[pv], np.arange(len(gaps)), len(gaps)), lay.pair_start)
-    rows = np.arange(len(s))
+    rows = np.arange(len(win_pts))
     kj = np.minimum(k[j], win_pts.shape[1] - 2)
     tangent = win_pts[rows, kj + 1] - win_pts[rows, kj]
     tangent /= np.maximum(vector_lengths(tangent), 1e-9)[:, None]
