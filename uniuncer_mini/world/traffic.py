@@ -272,24 +272,33 @@ def _corridor_gaps(lay, win_pts, box, win, s, obs_xy, obs_vel, obs_half_w, obs_h
     box their (lower, upper) corners (N, 2) each."""
     pv, po = lay.pair_vehicle, lay.pair_obstacle
     reach = half_width[pv] + obs_half_w[po]
-    # only pairs whose obstacle is within reach of the bounding box of the vehicle's window can be
-    # inside (about 1 in 13): the box's distance is, rounding included, at most that of any of its
-    # points, so the pairs left out are exactly those the full test finds outside
-    o = obs_xy[po]
-    outside_box = np.maximum(np.maximum(box[0][pv] - o, o - box[1][pv]), 0.0)
-    near = np.flatnonzero((np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < reach)
-                          & ~lay.pair_self)
+    near, k_near, distance = _nearest_window_points(win_pts, box, pv, obs_xy[po], reach, ~lay.pair_self)
     pn, on = pv[near], po[near]
-    dx = win_pts[pn, :, 0] - obs_xy[on, 0, None]
-    dy = win_pts[pn, :, 1] - obs_xy[on, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (near pairs, K)
     k = np.zeros(len(pv), int)
-    k[near] = k_near = d2.argmin(axis=1)
+    k[near] = k_near
     along = win[pn, k_near] * PATH_STEP - s[pn]
-    inside = (np.sqrt(d2[np.arange(len(near)), k_near]) < reach[near]) & (along > 0)
+    inside = (distance < reach[near]) & (along > 0)
     gaps = np.full(len(pv), np.inf)
     gaps[near[inside]] = along[inside] - half_length[pn[inside]] - obs_half_l[on[inside]]
     return _nearest_in_corridor(lay, gaps, k, win_pts, obs_vel)
+
+
+def _nearest_window_points(win_pts, box, owner, pts, reach, consider=None):
+    """For points pts (M, 2), each against the window win_pts[owner] (M, K, 2) of its vehicle:
+    (near, k, distance): the points (indices) that can lie within `reach` (M,) of the window (and
+    are among `consider`, a mask, where given), each one's nearest window point and its distance.
+    A point is measured against the K window points only if it is within reach of the window's
+    bounding box (box: (lower, upper) corners (N, 2)): the box's distance is, rounding included,
+    at most that of any of its points, so the points left out are exactly those that are not."""
+    outside_box = np.maximum(np.maximum(box[0][owner] - pts, pts - box[1][owner]), 0.0)
+    close = vector_lengths(outside_box) < reach
+    near = np.flatnonzero(close if consider is None else close & consider)
+    on = owner[near]
+    dx = win_pts[on, :, 0] - pts[near, 0, None]
+    dy = win_pts[on, :, 1] - pts[near, 1, None]
+    d2 = dx * dx + dy * dy                                                     # (near, K)
+    k = d2.argmin(axis=1)
+    return near, k, np.sqrt(d2[np.arange(len(near)), k])
 
 
 def _nearest_in_corridor(lay, gaps, k, win_pts, obs_vel):
@@ -323,16 +332,10 @@ def _anticipated_gaps(lay, win_pts, box, win, s, xy, heading, v, obs_xy, obs_vel
     reach = (np.maximum(v[ego], 4.0)[:, None] * (taus + 1.0) + 6.0)[scene, np.tile(np.arange(len(taus)), len(watched))]
     e = ego[scene]
     touch = half_width[scene] + obs_half_w[watched].repeat(len(taus))
-    # the points within reach of the box around the expert's window, as in _corridor_gaps
-    outside_box = np.maximum(np.maximum(box[0][e] - pts, pts - box[1][e]), 0.0)
-    near = np.flatnonzero(np.sqrt(outside_box[:, 0] * outside_box[:, 0] + outside_box[:, 1] * outside_box[:, 1]) < touch)
+    near, k, distance = _nearest_window_points(win_pts, box, e, pts, touch)
     en = e[near]
-    dx = win_pts[en, :, 0] - pts[near, 0, None]
-    dy = win_pts[en, :, 1] - pts[near, 1, None]
-    d2 = dx * dx + dy * dy                                                     # (near points, K)
-    k = d2.argmin(axis=1)
     along = win[en, k] * PATH_STEP - s[en]
-    inside = (np.sqrt(d2[np.arange(len(near)), k]) < touch[near]) & (along > 0) & (along < reach[near])
+    inside = (distance < touch[near]) & (along > 0) & (along < reach[near])
     hit = near[inside]
     nearest = np.full(len(ego), np.inf)
     np.minimum.at(nearest, scene[hit], along[inside] - half_length[scene[hit]] - obs_half_l[watched].repeat(len(taus))[hit])
