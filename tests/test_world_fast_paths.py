@@ -5,6 +5,7 @@ import pytest
 
 from uniuncer_mini.world import roads, scenario, traffic
 from uniuncer_mini.world.config import WorldConfig
+from uniuncer_mini.world.dataset import generate, generate_scenes, stack
 from uniuncer_mini.world.observe import _shifted
 from uniuncer_mini.world.traffic import PATH_STEP
 
@@ -91,3 +92,17 @@ def test_a_shared_junction_is_the_junction_built_anew(builder, monkeypatch):
         for x, y in zip(road.lanes, fresh.lanes, strict=True):
             np.testing.assert_array_equal(x.centre, y.centre)
             assert (x.turn, x.stop_s, x.light_group) == (y.turn, y.stop_s, y.light_group)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_scenes_written_in_place_are_the_stacked_chunks(workers):
+    """generate's workers write each scene into the dataset's (shared) arrays; the oracle is what
+    it did before: every chunk of 50 scenes generated, stacked (stack's casts) and concatenated."""
+    cfg, n = WorldConfig(), 120
+    chunks = [stack(generate_scenes(cfg, 9, "stage2", range(a, min(n, a + 50)))) for a in range(0, n, 50)]
+    data = generate(cfg, n, 9, "stage2", workers=workers, progress=False)
+    assert set(data) == set(chunks[0]) | {"scene_index"}
+    for k in chunks[0]:
+        expected = np.concatenate([c[k] for c in chunks])
+        assert data[k].dtype == expected.dtype and data[k].shape == expected.shape, k
+        np.testing.assert_array_equal(data[k], expected, err_msg=k)

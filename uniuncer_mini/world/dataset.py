@@ -9,7 +9,10 @@ of the smaller one.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import mmap
+import multiprocessing
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -71,9 +74,16 @@ def generate_scenes(cfg: WorldConfig, seed: int, split: str, indices) -> list[di
     return [observe(raw, cfg, rng, split == "stage2") for raw, rng in zip(raws, rngs)]
 
 
-def _generate_chunk(args) -> dict:
+_TARGET: dict = {}  # the dataset's arrays that _write_chunk fills: generate's, inherited by forked workers
+
+
+def _write_chunk(args) -> int:
+    """Generate scenes `indices` straight into _TARGET's rows (cast to its dtypes, as stack casts)."""
     cfg, seed, split, indices = args
-    return stack(generate_scenes(cfg, seed, split, indices))
+    for i, sample in zip(indices, generate_scenes(cfg, seed, split, indices)):
+        for k, v in sample.items():
+            _TARGET[k][i] = v
+    return len(indices)
 
 
 def stack(samples: list[dict]) -> dict:
@@ -83,6 +93,12 @@ def stack(samples: list[dict]) -> dict:
 def _dtype(x):
     x = np.asarray(x)
     return np.float32 if x.dtype == np.float64 else x.dtype
+
+
+def _shared_empty(shape: tuple, dtype) -> np.ndarray:
+    """An uninitialised array in anonymous shared memory: what a forked worker writes, the parent reads."""
+    size = int(np.prod(shape))
+    return np.frombuffer(mmap.mmap(-1, max(1, size * np.dtype(dtype).itemsize)), dtype, count=size).reshape(shape)
 
 
 def generate(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", workers: int | None = None,
@@ -95,27 +111,21 @@ def generate(cfg: WorldConfig, n_scenes: int, seed: int, split: str = "stage1", 
     workers = workers or min(os.cpu_count() or 1, 2 if n_scenes >= 64 else 1)
     chunk = 50
     jobs = [(cfg, seed, split, range(a, min(n_scenes, a + chunk))) for a in range(0, n_scenes, chunk)]
+    # the arrays' shapes and dtypes from one scene made for the purpose; with workers, the arrays lie
+    # in shared memory, so each worker writes its scenes in place: no chunk is pickled, sent and
+    # copied again (at 10 000 scenes a tenth of the time: 1 GB through the pool's pipes)
+    template = generate_scenes(cfg, seed, split, [0])[0]
+    empty = np.empty if workers == 1 else _shared_empty
+    data = {k: empty((n_scenes,) + np.shape(v), _dtype(v)) for k, v in template.items()}
     bar = tqdm(total=n_scenes, desc=f"world {split}", unit="scene", disable=not progress, mininterval=1.0)
-    data: dict = {}
-
-    def put(part: dict, first: int):
-        """A chunk's arrays into the dataset's, allocated when the first chunk shows their shapes:
-        copied as they come, so no list of chunks and its concatenation (3 s and twice the
-        memory at 10 000 scenes) waits at the end."""
-        for k, v in part.items():
-            if k not in data:
-                data[k] = np.empty((n_scenes,) + v.shape[1:], v.dtype)
-            data[k][first:first + len(v)] = v
-
-    if workers == 1:
-        for job in jobs:
-            put(_generate_chunk(job), job[3].start)
-            bar.update(len(job[3]))
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            for part, job in zip(pool.map(_generate_chunk, jobs), jobs):
-                put(part, job[3].start)
-                bar.update(len(job[3]))
+    _TARGET.update(data)
+    try:
+        with (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) if workers > 1
+              else contextlib.nullcontext()) as pool:
+            for count in (pool.map if pool else map)(_write_chunk, jobs):
+                bar.update(count)
+    finally:
+        _TARGET.clear()
     bar.close()
     data["scene_index"] = np.arange(n_scenes)
     return data

@@ -214,9 +214,10 @@ class Raster:
             fu, fv = u - i0, v - j0
             hp, wp = self.h + 2, self.w + 2
             flat = (ch * hp + i0 + 1) * wp + j0 + 1
-            padded = np.zeros(n_channels * hp * wp)
-            for shift, wt in ((0, (1 - fu) * (1 - fv)), (wp, fu * (1 - fv)), (1, (1 - fu) * fv), (wp + 1, fu * fv)):
-                padded += np.bincount(flat + shift, weights=wts * wt, minlength=padded.size)
+            size = n_channels * hp * wp
+            padded = np.bincount(flat, weights=wts * ((1 - fu) * (1 - fv)), minlength=size)  # = 0 + it, bit for bit
+            for shift, wt in ((wp, fu * (1 - fv)), (1, (1 - fu) * fv), (wp + 1, fu * fv)):
+                padded += np.bincount(flat + shift, weights=wts * wt, minlength=size)
             out = padded.reshape(n_channels, hp, wp)[:, 1:-1, 1:-1].ravel()
         # about 3 samples fall on a pixel a line crosses: a line of full evidence reaches about half
         # the scale, so where lines meet (a corner) their evidence adds up instead of clipping (out >= 0)
