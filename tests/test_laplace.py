@@ -91,3 +91,22 @@ def test_recalibration_balances_two_levels_a_laplace_cannot_both_meet():
     brute = min(laplace.RECALIBRATION_FACTORS, key=worst_miss)
     assert worst_miss(laplace.recalibration_factor(mu, b, y)) == pytest.approx(worst_miss(brute), abs=1e-4)
     assert worst_miss(brute) > 0.02
+
+
+def test_joint_recalibration_is_the_least_worst_miss_over_both_splits():
+    """Two splits whose errors need factors 0.5 and 2 (b the same on both): the joint factor is the
+    brute-force minimiser, over the grid, of the worst miss over both splits and both levels, by
+    the PIT's own count; it lies between the two, and one split alone gives its own factor."""
+    rng = np.random.default_rng(4)
+    b = rng.uniform(0.1, 2.0, 40_000)
+    mu = rng.normal(0, 5, b.size)
+    splits = [(mu, b, mu + rng.laplace(0, f * b)) for f in (0.5, 2.0)]
+
+    def worst_miss(s):
+        us = [laplace.pit(m, s * bb, y) for m, bb, y in splits]
+        return max(abs(laplace.coverage(u, p) - p) for u in us for p in (0.5, 0.9))
+    brute = min(laplace.RECALIBRATION_FACTORS, key=worst_miss)
+    joint = laplace.joint_recalibration_factor(splits)
+    assert worst_miss(joint) == pytest.approx(worst_miss(brute), abs=1e-4)
+    assert 0.5 < joint < 2.0
+    assert laplace.joint_recalibration_factor(splits[:1]) == laplace.recalibration_factor(*splits[0])

@@ -18,7 +18,8 @@ from uniuncer_mini.world.config import ConfigError
 
 PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
 UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman",
-                                                                  "recal_factor", "cov50_recal", "cov90_recal")]
+                                                                  "recal_factor", "cov50_recal", "cov90_recal",
+                                                                  "recal_both_factor", "cov50_recal_both", "cov90_recal_both")]
 TIMINGS = ("data_s", "train_s", "eval_s", "total_s", "fps")
 FULL_RUN = pytest.mark.xdist_group("full_run")
 

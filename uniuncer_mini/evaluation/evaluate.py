@@ -51,21 +51,31 @@ def model_outputs(model, data: dict, batch_size: int = 64) -> dict:
     return out
 
 
-def recalibration_factors(model, data: dict) -> dict:
-    """{branch: laplace.recalibration_factor over its matched vertices in `data`} (validation
-    scenes), for the branches whose head has b and matched a vertex; {} without a Laplace head,
-    without a pass over the scenes."""
+def recalibration_factors(model, val: dict, val_hard: dict | None = None) -> dict:
+    """{metric suffix: {branch: factor}}: "_recal" the laplace.recalibration_factor of each branch's
+    matched vertices in the validation scenes `val`, and with `val_hard` (validation scenes of the
+    hard split) "_recal_both", one factor fitted on both splits (laplace.joint_recalibration_factor).
+    {} without a Laplace head, without a pass over the scenes."""
     if not (model.perceives and (model.cfg.s_uncer or model.cfg.d_uncer)):
         return {}
-    outputs = model_outputs(model, data)
-    arrays = {br: [np.concatenate(outputs[br][n]) for n in ("mu", "b", "y")] for br in ("map", "agent") if outputs[br]["mu"]}
-    return {br: laplace.recalibration_factor(*a) for br, a in arrays.items() if a[0].size}
+    splits = [val] if val_hard is None else [val, val_hard]
+    arrays = []
+    for data in splits:
+        outputs = model_outputs(model, data)
+        arrays.append({br: [np.concatenate(outputs[br][n]) for n in ("mu", "b", "y")]
+                       for br in ("map", "agent") if outputs[br]["mu"]})
+    branches = [br for br in arrays[0] if all(br in a and a[br][0].size for a in arrays)]
+    factors = {"_recal": {br: laplace.recalibration_factor(*arrays[0][br]) for br in branches}}
+    if val_hard is not None:
+        factors["_recal_both"] = {br: laplace.joint_recalibration_factor([a[br] for a in arrays]) for br in branches}
+    return factors
 
 
 def perception_metrics(outputs: dict, factors: dict | None = None) -> dict:
     """Detection quality and velocity / heading errors; per branch with b its uncertainty scores
-    and, given factors (recalibration_factors of validation scenes), the factor and the coverage
-    with b times it (`_recal_factor`, `_cov50_recal`, `_cov90_recal`)."""
+    and, given factors (recalibration_factors of validation scenes), per recalibration the factor
+    and the coverage with b times it (`_recal_factor`, `_cov50_recal`, `_cov90_recal`, and the
+    same with `_recal_both`)."""
     metrics = {}
     for name in ("velocity_error", "heading_error"):  # m/s and degrees, over matched agents
         errors = np.concatenate(outputs[name])
@@ -78,10 +88,11 @@ def perception_metrics(outputs: dict, factors: dict | None = None) -> dict:
             arrays = {name: np.concatenate(o[name]) for name in ("mu", "b", "y", "scale")}
             s = laplace.scores(arrays["mu"], arrays["b"], arrays["y"], arrays["scale"])
             metrics.update({f"{br}_{name}": value for name, value in s.items()})
-            if factors and br in factors:
-                u = laplace.pit(arrays["mu"], factors[br] * arrays["b"], arrays["y"])
-                metrics.update({f"{br}_recal_factor": factors[br], f"{br}_cov50_recal": laplace.coverage(u, 0.5),
-                                f"{br}_cov90_recal": laplace.coverage(u, 0.9)})
+            for suffix, by_branch in (factors or {}).items():
+                if br in by_branch:
+                    u = laplace.pit(arrays["mu"], by_branch[br] * arrays["b"], arrays["y"])
+                    metrics.update({f"{br}{suffix}_factor": by_branch[br], f"{br}_cov50{suffix}": laplace.coverage(u, 0.5),
+                                    f"{br}_cov90{suffix}": laplace.coverage(u, 0.9)})
     return metrics
 
 

@@ -24,7 +24,8 @@ from .metrics import HARD_PREFIX, HORIZONS
 PAPER_DIR = Path(__file__).resolve().parents[2] / "results" / "paper"
 HORIZON_NAMES = ("1s", "2s", "3s", "avg")
 FLAG_COLUMNS = {"s_uncer": "S-Uncer", "d_uncer": "D-Uncer", "uncer_gate": "Uncer-Gate"}
-UNCERTAINTY = ("nll", "crps", "cov50", "cov90", "miscal", "spearman", "cov50_recal", "cov90_recal")
+UNCERTAINTY = ("nll", "crps", "cov50", "cov90", "miscal", "spearman", "cov50_recal", "cov90_recal",
+               "cov50_recal_both", "cov90_recal_both")
 BOOTSTRAP_SAMPLES = 2000
 HARD_TABLES = ("tab4", "tab1", "uncertainty")  # the tables that also get a block on the hard split
 
@@ -224,11 +225,12 @@ def compile_tables(sweep) -> dict:
         "uncertainty": ([f"{br}_{k}" for br in ("map", "agent") for k in UNCERTAINTY],
                         {**{f"{br}_{k}": "min" for br in ("map", "agent") for k in ("nll", "crps", "miscal")},
                          **{f"{br}_spearman": "max" for br in ("map", "agent")},
-                         **{f"{br}_cov{p}{r}": p / 100 for br in ("map", "agent") for p in (50, 90) for r in ("", "_recal")}},
+                         **{f"{br}_cov{p}{r}": p / 100 for br in ("map", "agent") for p in (50, 90) for r in ("", "_recal", "_recal_both")}},
                         False, False, " Laplace heads only: NLL, CRPS (m), coverage of the central 50 / 90 % "
                         "intervals, miscalibration area, Spearman correlation of b with the true noise scale; "
                         "_recal: the coverage with b times one factor per branch fitted on the validation scenes "
-                        "(runs made before it have none)."),
+                        "(runs made before it have none); _recal_both: one factor per branch fitted on the "
+                        "validation scenes of both splits, the least worst miss over both (runs before stop 40 have none)."),
     }
     blocks = [("", changes, "")]
     if HARD_PREFIX + "l2_avg" in runs and runs[HARD_PREFIX + "l2_avg"].notna().all():

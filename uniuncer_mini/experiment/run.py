@@ -48,9 +48,9 @@ def run_id(cfg: RunConfig) -> str:
 
 def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     """Train, validation and test scenes of the run's preset, and a hard test split as large as
-    the test split, of stage2 scenes (the hard sensor's artefacts): independent random streams of
-    the world (data_seed, +1, +2, +3), shared by every row and seed that uses the same world and preset.
-    With hard_train_share, that share of the first stage's scenes is stage2 scenes of stream data_seed + 4.
+    the test split, of stage2 scenes (the hard sensor's artefacts), and validation scenes of the
+    hard split (for b's recalibration): independent random streams of the world (data_seed, +1, +2,
+    +3, +5), shared by every row and seed that uses the same world and preset. With hard_train_share, that share of the first stage's scenes is stage2 scenes of stream data_seed + 4.
     On the two-stage benchmark: frames with 4 s futures to train on, and the groups to score on."""
     world = cfg.world_config()
     if cfg.benchmark == "navhard":
@@ -62,7 +62,8 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
         return out
     train_scenes = max(cfg.resolved("train_scenes"), cfg.resolved("planner_scenes"))
     out = {"train": dataset(world, train_scenes, cfg.data_seed, "stage1", progress=progress),
-           "val": val_split(cfg, progress), "test": test_split(cfg, progress), "hard": hard_split(cfg, progress)}
+           "val": val_split(cfg, progress), "val_hard": hard_val_split(cfg, progress),
+           "test": test_split(cfg, progress), "hard": hard_split(cfg, progress)}
     # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
     # scenes include the perception stage's stage1 scenes
     out["planner"] = out["train"]
@@ -77,6 +78,11 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
 
 def val_split(cfg: RunConfig, progress: bool = True) -> dict:
     return dataset(cfg.world_config(), cfg.resolved("val_scenes"), cfg.data_seed + 1, "stage1", progress=progress)
+
+
+def hard_val_split(cfg: RunConfig, progress: bool = True) -> dict:
+    """Validation scenes of the hard split (stage2, stream data_seed + 5): b's recalibration on both splits."""
+    return dataset(cfg.world_config(), cfg.resolved("val_scenes"), cfg.data_seed + 5, "stage2", progress=progress)
 
 
 def test_split(cfg: RunConfig, progress: bool = True) -> dict:
@@ -177,7 +183,7 @@ def score(model, data: dict, cfg: RunConfig, progress: bool = True) -> tuple[dic
         metrics, per_scene = two_stage.evaluate(two_stage.model_planner(model), groups, cfg.world_config(),
                                                 cfg.data_seed + 2, progress, prepared)
         return metrics | efficiency(model, data["val"]) | {"test_scenes": len(groups), "human_filter": "recomputed"}, per_scene
-    factors = recalibration_factors(model, data["val"])  # b's recalibration, fitted on validation
+    factors = recalibration_factors(model, data["val"], data["val_hard"])  # b's recalibration, fitted on validation
     metrics, per_scene = evaluate(model, data["test"], factors=factors)
     hard_metrics, hard_per_scene = evaluate_hard(model, data["hard"], factors)
     return metrics | hard_metrics | {"test_scenes": len(data["test"]["raster"])}, per_scene | hard_per_scene
@@ -197,7 +203,7 @@ def score_hard_split(run_dir) -> dict:
     cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     metrics = json.loads((run_dir / "metrics.json").read_text())
     model = load_model(run_dir)[1]
-    factors = recalibration_factors(model, val_split(cfg, progress=False))
+    factors = recalibration_factors(model, val_split(cfg, progress=False), hard_val_split(cfg, progress=False))
     hard_metrics, hard_per_scene = evaluate_hard(model, hard_split(cfg, progress=False), factors)
     with np.load(run_dir / "per_scene.npz") as z:
         arrays = {k: z[k] for k in z.files} | hard_per_scene

@@ -99,12 +99,22 @@ def recalibration_factor(mu: np.ndarray, b: np.ndarray, y: np.ndarray, levels=RE
     """One factor s on b (post-hoc recalibration, as temperature scaling for classifiers): of
     RECALIBRATION_FACTORS, the s whose Laplace(mu, s b) misses the nominal coverage of the central
     `levels` intervals least at its worst level. Fit it on validation scenes, apply it to others."""
-    width = np.sort(np.abs(np.asarray(y, np.float64) - np.asarray(mu, np.float64)).ravel()
-                    / np.asarray(b, np.float64).ravel())
-    # the central p-interval of Laplace(mu, s b) holds y exactly when |y - mu| / b <= -s ln(1 - p)
-    miss = [np.abs(np.searchsorted(width, -RECALIBRATION_FACTORS * np.log1p(-p), side="right") / width.size - p)
-            for p in levels]
-    return float(RECALIBRATION_FACTORS[int(np.argmin(np.max(miss, axis=0)))])
+    return joint_recalibration_factor([(mu, b, y)], levels)
+
+
+def joint_recalibration_factor(groups, levels=RECALIBRATION_LEVELS) -> float:
+    """recalibration_factor for several groups of (mu, b, y) at once (validation scenes of each
+    split): the s whose worst miss over every group and level is least, so that one b is as right
+    as it can be on each split, whatever their sizes."""
+    worst = np.zeros(len(RECALIBRATION_FACTORS))
+    for mu, b, y in groups:
+        width = np.sort(np.abs(np.asarray(y, np.float64) - np.asarray(mu, np.float64)).ravel()
+                        / np.asarray(b, np.float64).ravel())
+        # the central p-interval of Laplace(mu, s b) holds y exactly when |y - mu| / b <= -s ln(1 - p)
+        for p in levels:
+            covered = np.searchsorted(width, -RECALIBRATION_FACTORS * np.log1p(-p), side="right") / width.size
+            worst = np.maximum(worst, np.abs(covered - p))
+    return float(RECALIBRATION_FACTORS[int(np.argmin(worst))])
 
 
 def scores(mu: np.ndarray, b: np.ndarray, y: np.ndarray, true_scale: np.ndarray | None = None) -> dict:
