@@ -44,6 +44,7 @@ SCENES = 300                 # test scenes per split scored here (the first of e
 SHOW = 3                     # hard-split scenes drawn with their b
 
 # %%
+import json
 from pathlib import Path
 
 for _name, _value, _least in (("SEED", SEED, 0), ("SCENES", SCENES, 1), ("SHOW", SHOW, 1)):
@@ -125,6 +126,32 @@ for j, branch in enumerate(branches):
     axes[1, j].set(title=f"{branch}: PIT histogram (flat = calibrated)", xlabel="PIT value F(y)", ylabel="density")
     axes[1, j].legend(fontsize=8)
 fig.tight_layout()
+
+# %% [markdown]
+# ### One factor on b, fitted on validation scenes
+# A b can rank the vertices well and still be too wide or too narrow as a whole. Post-hoc
+# recalibration (as temperature scaling for classifiers) multiplies b by one factor per branch,
+# fitted on validation scenes; it changes no ranking and nothing the planner read. A run's
+# evaluation fits two (its `metrics.json`, all test scenes): on stage1 validation scenes
+# (`_recal`), and on validation scenes of both splits, the factor whose worst miss of the 50 and
+# 90 % coverage over both splits is least (`_recal_both`). If the split's median b above hardly
+# moves while its median error grows, no one factor can be right on both: a head that has only
+# seen stage1 scenes does not widen its b on the hard split's.
+
+# %%
+run_metrics = json.loads((Path(RUN_DIR) / "metrics.json").read_text())
+recalibration = []
+for split, prefix in (("stage1", ""), ("hard", "hard_")):
+    for branch in branches:
+        row = {"split": split, "branch": branch}
+        for label, suffix in (("as trained", ""), ("x stage1 factor", "_recal"), ("x both-splits factor", "_recal_both")):
+            cov = [run_metrics.get(f"{prefix}{branch}_cov{p}{suffix}") for p in (50, 90)]
+            row[f"{label}: cov50 / cov90"] = "(none: run made before)" if None in cov else f"{cov[0]:.3f} / {cov[1]:.3f}"
+            if suffix:
+                factor = run_metrics.get(f"{branch}{suffix}_factor")
+                row[f"{label[2:]}"] = np.nan if factor is None else round(factor, 3)
+        recalibration.append(row)
+pd.DataFrame(recalibration).set_index(["split", "branch"])
 
 # %% [markdown]
 # ## 2 · b against the true scale, cause by cause
