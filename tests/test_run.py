@@ -208,6 +208,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"hard_train_share": 1.0}, "hard_train_share"),
     ({"hard_train_share": -0.1}, "hard_train_share"),
     ({"hard_train_share": 0.5, "benchmark": "navhard"}, "hard_train_share"),
+    ({"hard_train_extra": -1}, "hard_train_extra"),
+    ({"hard_train_extra": 8, "benchmark": "navhard"}, "hard_train_extra"),
     ({"colour": "red"}, "colour"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):
@@ -234,6 +236,22 @@ def test_hard_train_share_puts_stage2_scenes_of_their_own_stream_in_the_first_st
     for split in ("planner", "val", "test", "hard"):
         np.testing.assert_array_equal(data[split]["raster"], plain[split]["raster"])
     assert not any(np.array_equal(h, s) for h in data["hard"]["raster"] for s in stage2["raster"])
+
+
+def test_hard_train_extra_adds_stage2_scenes_on_top_of_the_first_stage():
+    """With a quarter replaced and 8 added: the first 36 stage1 scenes, then the first 12 + 8 of
+    the stage2 stream data_seed + 4 (the share's scenes first); alone, 8 added to all 48 stage1."""
+    from uniuncer_mini.world.dataset import dataset
+    cfg = RunConfig(preset="smoke")
+    plain = run.datasets(cfg, progress=False)
+    stage2 = dataset(cfg.world_config(), 20, cfg.data_seed + 4, "stage2", progress=False)
+    for fields, n_easy, n_hard in (({"hard_train_share": 0.25, "hard_train_extra": 8}, 36, 20), ({"hard_train_extra": 8}, 48, 8)):
+        data = run.datasets(RunConfig(preset="smoke", **fields), progress=False)
+        for name, arr in data["train"].items():
+            assert len(arr) == n_easy + n_hard, name
+            np.testing.assert_array_equal(arr[:n_easy], plain["train"][name][:n_easy])
+            np.testing.assert_array_equal(arr[n_easy:], stage2[name][:n_hard])
+        np.testing.assert_array_equal(data["planner"]["raster"], plain["planner"]["raster"])
 
 
 def test_cli_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys):

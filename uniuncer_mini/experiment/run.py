@@ -50,7 +50,8 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     """Train, validation and test scenes of the run's preset, and a hard test split as large as
     the test split, of stage2 scenes (the hard sensor's artefacts), and validation scenes of the
     hard split (for b's recalibration): independent random streams of the world (data_seed, +1, +2,
-    +3, +5), shared by every row and seed that uses the same world and preset. With hard_train_share, that share of the first stage's scenes is stage2 scenes of stream data_seed + 4.
+    +3, +5), shared by every row and seed that uses the same world and preset. With hard_train_share, that share of the first stage's scenes is stage2 scenes of stream data_seed + 4;
+    hard_train_extra adds that many more of the same stream on top.
     On the two-stage benchmark: frames with 4 s futures to train on, and the groups to score on."""
     world = cfg.world_config()
     if cfg.benchmark == "navhard":
@@ -67,8 +68,8 @@ def datasets(cfg: RunConfig, progress: bool = True) -> dict:
     # the first k scenes of a stream are the k scenes of a smaller dataset: the planner stage's
     # scenes include the perception stage's stage1 scenes
     out["planner"] = out["train"]
-    n_hard = round(cfg.hard_train_share * cfg.resolved("train_scenes"))
-    n_easy = cfg.resolved("train_scenes") - n_hard
+    n_share = round(cfg.hard_train_share * cfg.resolved("train_scenes"))
+    n_easy, n_hard = cfg.resolved("train_scenes") - n_share, n_share + cfg.hard_train_extra
     out["train"] = {k: v[:n_easy] for k, v in out["planner"].items()}
     if n_hard:  # the first stage also learns what the hard sensor does (its b, its artefacts)
         hard = dataset(world, n_hard, cfg.data_seed + 4, "stage2", progress=progress)
@@ -232,6 +233,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--b-jitter", type=float, help="instrument rows with b: s.d. of the training-time jitter of log b")
     p.add_argument("--b-lr-scale", type=float, help="learning rate of the ways in for b, as a multiple of --lr")
     p.add_argument("--hard-train-share", type=float, help="share of the first stage's training scenes drawn from stage2")
+    p.add_argument("--hard-train-extra", type=int, help="stage2 scenes added to the first stage's training scenes")
     for name in ("data_seed", "threads", "modes", "planner_ensemble", "fusion_delay", "train_scenes", "planner_scenes", "val_scenes", "test_scenes",
                  "epochs", "planner_epochs", "batch_size"):
         p.add_argument("--" + name.replace("_", "-"), type=int)

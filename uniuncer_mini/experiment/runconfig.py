@@ -138,6 +138,8 @@ class RunConfig:
     planner_epochs: int | None = None  # then passes of the planner alone on the frozen perception (0: none)
     hard_train_share: float = 0.0    # share of the first stage's train_scenes that are stage2 scenes (the hard sensor),
                                      # from a stream of their own: the hard test split stays held out (ours; 0: stage1 only)
+    hard_train_extra: int = 0        # stage2 scenes of that stream added to the first stage on top of its train_scenes
+                                     # (ours; after hard_train_share's, if both: one stream, its first scenes)
     batch_size: int | None = None    # samples per step
     lr: float | None = None          # peak AdamW learning rate (one-cycle schedule)
 
@@ -231,8 +233,11 @@ def validate(cfg: RunConfig) -> None:
                               f"plans: needs at least {cfg.anchors}, got {cfg.resolved('train_scenes')}")
     if not 0 <= cfg.hard_train_share < 1:
         _fail("hard_train_share", f"is a share of the training scenes, in [0, 1), got {cfg.hard_train_share!r}")
-    if cfg.hard_train_share and cfg.benchmark == "navhard":
-        _fail("hard_train_share", "mixes stage2 scenes into the open-loop training; the two-stage benchmark has its own frames")
+    if cfg.hard_train_extra < 0:
+        _fail("hard_train_extra", f"is a number of stage2 scenes, >= 0, got {cfg.hard_train_extra!r}")
+    for name in ("hard_train_share", "hard_train_extra"):
+        if getattr(cfg, name) and cfg.benchmark == "navhard":
+            _fail(name, "mixes stage2 scenes into the open-loop training; the two-stage benchmark has its own frames")
     if cfg.lr is not None and not 0 < cfg.lr < 1:
         _fail("lr", f"must be in (0, 1), got {cfg.lr}")
     if not -10 <= cfg.gate_bias <= 10:
