@@ -7,6 +7,7 @@ import torch
 from uniuncer_mini.evaluation import analysis
 from uniuncer_mini.experiment.train import planning_anchors
 from uniuncer_mini.models.laplace import pit
+from uniuncer_mini.models.interface import to_batch
 from uniuncer_mini.models.model import MiniSparseDrive, ModelConfig
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
@@ -62,6 +63,17 @@ def test_gate_weights_per_scene_and_step(model, hard_scenes):
     baseline = MiniSparseDrive(ModelConfig(), model.anchors)
     with pytest.raises(ValueError, match="no uncertainty-aware gate"):
         analysis.gate_weights(baseline, hard_scenes)
+
+
+def test_gate_weights_of_an_ensemble_are_the_mean_of_its_planners(hard_scenes):
+    torch.manual_seed(1)
+    cfg = ModelConfig(s_uncer=True, d_uncer=True, uncer_gate=True, gate_target="ego", planner_ensemble=3)
+    model = MiniSparseDrive(cfg, planning_anchors(hard_scenes, 6, 0)).eval()
+    weights = analysis.gate_weights(model, hard_scenes, batch_size=4)
+    inputs = model.planner_inputs(to_batch(hard_scenes, slice(0, 6)))
+    members = torch.stack([member(**inputs)["gate"] for member in model.planner.members])
+    np.testing.assert_allclose(weights, members.mean(0).detach().numpy(), rtol=1e-5, atol=1e-7)
+    assert not np.allclose(members[0].detach().numpy(), members[1].detach().numpy())   # three planners, three gates
 
 
 def test_the_gate_table_has_each_scenes_weights_event_artefacts_and_scale(model, hard_scenes):

@@ -79,12 +79,15 @@ def reliability(pit: np.ndarray, levels: np.ndarray = LEVELS) -> np.ndarray:
 @torch.no_grad()
 def gate_weights(model, data: dict, batch_size: int = 64) -> np.ndarray:
     """The gate's weights of every scene: (N, T) per history step (gate_target "temporal"), or
-    (N, T, L) per step and ego-status feature ("ego"); ValueError for a model without the gate."""
-    if getattr(model.planner, "gate", None) is None:
-        raise ValueError("the model has no uncertainty-aware gate (uncer_gate=False)")
+    (N, T, L) per step and ego-status feature ("ego"), of an ensemble the mean of its planners';
+    ValueError for a model without the gate."""
     model.eval()
-    weights = [model(to_batch(data, slice(start, start + batch_size)))["gate"].numpy()
-               for start in range(0, len(data["raster"]), batch_size)]
+    weights = []
+    for start in range(0, len(data["raster"]), batch_size):
+        gate = model(to_batch(data, slice(start, start + batch_size)))["gate"]
+        if gate is None:  # what every planner says, a single one or an ensemble
+            raise ValueError("the model has no uncertainty-aware gate (uncer_gate=False)")
+        weights.append(gate.numpy())
     return np.concatenate(weights)
 
 
