@@ -6,8 +6,8 @@ import torch
 
 from uniuncer_mini.evaluation import analysis
 from uniuncer_mini.experiment.train import planning_anchors
-from uniuncer_mini.models.laplace import pit
 from uniuncer_mini.models.interface import to_batch
+from uniuncer_mini.models.laplace import pit
 from uniuncer_mini.models.model import MiniSparseDrive, ModelConfig
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate
