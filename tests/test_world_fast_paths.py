@@ -3,10 +3,12 @@ world to the bit (benchmarks/world_hashes.py checks the whole generator; these c
 import numpy as np
 import pytest
 
+from uniuncer_mini.geometry import vector_lengths
 from uniuncer_mini.world import roads, scenario, traffic
 from uniuncer_mini.world.config import WorldConfig
 from uniuncer_mini.world.dataset import generate, generate_scenes, stack
 from uniuncer_mini.world.observe import _shifted
+from uniuncer_mini.world.sensor import SAMPLE_SPACING, Raster
 from uniuncer_mini.world.traffic import PATH_STEP
 
 
@@ -106,3 +108,35 @@ def test_scenes_written_in_place_are_the_stacked_chunks(workers):
         expected = np.concatenate([c[k] for c in chunks])
         assert data[k].dtype == expected.dtype and data[k].shape == expected.shape, k
         np.testing.assert_array_equal(data[k], expected, err_msg=k)
+
+
+def segment_samples(a, b, weight_a, weight_b=None):
+    """The samples of sensor.Raster.segments as it made them call by call: (points, weights)."""
+    d = b - a
+    n = np.maximum(1, np.ceil(vector_lengths(d) / SAMPLE_SPACING).astype(int))
+    seg = np.arange(len(a)).repeat(n)
+    frac = (np.arange(len(seg)) - (n.cumsum() - n)[seg]) / n[seg]
+    wa = np.broadcast_to(np.asarray(weight_a, float), len(a))[seg]
+    wb = wa if weight_b is None else np.broadcast_to(np.asarray(weight_b, float), len(a))[seg]
+    return a[seg] + d[seg] * frac[:, None], wa + (wb - wa) * frac
+
+
+def test_raster_samples_all_calls_at_once_as_call_by_call():
+    """Raster samples its recorded segments and points together; the oracle samples each call on its
+    own, in its points' own dtype (float32 vertices among float64 ones), points taken as they are."""
+    rng = np.random.default_rng(3)
+    r, want = Raster(WorldConfig()), []
+    for k in range(6):
+        dtype = np.float32 if k % 2 else np.float64
+        a, b = rng.uniform(-20, 30, (2, 7, 2)).astype(dtype)
+        b[0] = a[0]  # a segment of no length
+        wa, wb = rng.uniform(0.05, 1, (2, 7))
+        r.segments(k, a, b, wa, wb if k % 3 else None)
+        want.append((k, *segment_samples(a, b, wa, wb if k % 3 else None)))
+        pts = rng.uniform(-20, 30, (3, 2))
+        r.points(k + 1, pts, 0.5)
+        want.append((k + 1, pts, np.full(3, 0.5)))
+    channel, pts, wts = r._samples()
+    assert channel.tolist() == [c for c, p, _ in want for _ in p]
+    assert pts.tobytes() == np.concatenate([p.astype(float) for _, p, _ in want]).tobytes()
+    assert wts.tobytes() == np.concatenate([w for _, _, w in want]).tobytes()

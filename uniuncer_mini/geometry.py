@@ -179,10 +179,10 @@ def resample_padded(lines: np.ndarray, n: np.ndarray, lengths: np.ndarray, point
     row = rows.repeat(points)
     t = (np.arange(points.sum()) - starts.repeat(points)) * (total / (points - 1))[row]
     t[starts + points - 1] = total
-    j = np.empty(len(t), np.int64)
-    for r in rows:  # np.interp's search: the last vertex at or before each t
-        part = slice(starts[r], starts[r] + points[r])
-        j[part] = lengths[r, :n[r]].searchsorted(t[part], side="right") - 1
+    # np.interp's search, searchsorted(side="right") - 1 on the line's own (non-decreasing) lengths:
+    # the count of vertices at or before t, less one. The padding repeats the last length, which
+    # no t exceeds, so counting over it changes only t = total, where the count is capped at n.
+    j = np.minimum((lengths[row] <= t[:, None]).sum(1), n[row]) - 1
     at_end = j >= n[row] - 1
     j1 = np.where(at_end, j, j + 1)
     s0, y0 = lengths[row, j], lines[row, j]

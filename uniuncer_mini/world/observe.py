@@ -128,9 +128,14 @@ def _simplify(poly: np.ndarray, limit: int) -> np.ndarray:
 def _drivable(polygons, origin, yaw0, reach=80.0):
     out = np.zeros((MAX_DRIVABLE, DRIVABLE_POINTS, 2), np.float32)
     count = np.zeros(MAX_DRIVABLE, np.int16)
-    polys = [to_frame(p, origin, yaw0) for p in polygons]
-    polys = [p[vector_lengths(p) < reach] if len(p) > 8 else p for p in polys]
-    polys = sorted([p for p in polys if len(p) >= 3], key=lambda p: vector_lengths(p).min())[:MAX_DRIVABLE]
+    sizes = [len(p) for p in polygons]
+    local = to_frame(np.concatenate(polygons), origin, yaw0)             # every polygon in one call
+    ranges = vector_lengths(local)
+    cuts = np.cumsum(sizes)[:-1]
+    near = [(p[r < reach], r[r < reach]) if len(p) > 8 else (p, r)
+            for p, r in zip(np.split(local, cuts), np.split(ranges, cuts))]
+    near = sorted([(p, r) for p, r in near if len(p) >= 3], key=lambda pr: pr[1].min())  # the nearest first
+    polys = [p for p, _ in near[:MAX_DRIVABLE]]
     for k, p in enumerate(polys):
         p = _simplify(p, DRIVABLE_POINTS)
         out[k, :len(p)], out[k, len(p):], count[k] = p, p[-1], len(p)
@@ -208,7 +213,7 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     m_occ = (occlusion(mpts.reshape(-1, 2), corners).reshape(mpts.shape[:2]) if cfg.occlusion
              else np.zeros(mpts.shape[:2], bool))
     evidence = worn(rng, len(mpts), N_POINTS, cfg.worn_paint)
-    evidence[np.isin(mcls, (MAP_CLASSES.index("road_boundary"), MAP_CLASSES.index("stop_line")))] = True  # kerbs, lights
+    evidence[(mcls == MAP_CLASSES.index("road_boundary")) | (mcls == MAP_CLASSES.index("stop_line"))] = True  # kerbs, lights
     m_scale = noise_scale(cfg, mpts, m_occ, np.zeros_like(m_occ), stage2, ~evidence) * element_factor(rng, cfg, len(mpts))[:, None, None]
     m_noisy = mpts + draw_noise(rng, m_scale, cfg.noise_correlation, along_line=True)
     sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
@@ -244,9 +249,8 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     duplicates = np.flatnonzero(artefact == 2)[:len(phantoms)]
     phantom_velocity = np.zeros((len(phantoms), 2))
     phantom_velocity[:len(duplicates)] = measured[duplicates]   # a duplicate moves as its agent; a phantom stands
-    first = CHANNELS.index("velocity_x_t0")
-    sample["raster"][first:first + 2] = velocity_channels(cfg, np.concatenate([noisy[:, 4], phantoms[:, :2]]),
-                                                          np.concatenate([measured, phantom_velocity]))
+    sample["raster"] = np.concatenate([sample["raster"], velocity_channels(  # the last two of CHANNELS
+        cfg, np.concatenate([noisy[:, 4], phantoms[:, :2]]), np.concatenate([measured, phantom_velocity]))])
     sample["layout"], sample["event"] = np.int8(raw.layout), np.int8(raw.event)
     return sample
 
@@ -258,8 +262,9 @@ def pad_to(x, size, fill=0.0, dtype=np.float32):
 
 
 def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, phantoms, stage2) -> np.ndarray:
-    """Every rendered vertex leaves evidence of intensity sensor.evidence_weight(its b), linearly
-    interpolated along the segments between vertices; map class k goes to channel k."""
+    """The raster's channels up to the velocity sensor's: every rendered vertex leaves evidence of
+    intensity sensor.evidence_weight(its b), linearly interpolated along the segments between
+    vertices; map class k goes to channel k."""
     r = Raster(cfg)
     if len(m_noisy):  # all map segments of a class in one call
         weight = evidence_weight(m_scale)
@@ -295,4 +300,4 @@ def _render(rng, cfg, sample, n, past_poses, classes, mcls, m_noisy, m_scale, ph
             if len(phantoms):
                 r.segments(4 + t, pc.reshape(-1, 2), pc[:, NEXT_CORNER].reshape(-1, 2), 1.0)
                 r.points(4 + t, phantoms[:, :2], 1.0)
-    return r.render(len(CHANNELS))
+    return r.render(CHANNELS.index("velocity_x_t0"))  # the channels before the velocity sensor's

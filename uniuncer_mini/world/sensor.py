@@ -173,38 +173,44 @@ def _per_item(weight, n: int) -> np.ndarray:
 
 
 class Raster:
-    """Accumulates anti-aliased samples per channel, then quantises to uint8."""
+    """Accumulates anti-aliased samples per channel, then quantises to uint8. The calls only record
+    their segments; render samples all of them at once (the same values as call by call)."""
 
     def __init__(self, cfg: WorldConfig):
         self.h, self.w = cfg.grid_shape
         self.x0, self.y0, self.res = cfg.bev_x[0], cfg.bev_y[0], cfg.resolution
-        self.chunks: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.parts: list[tuple] = []  # per call: channel, a, b - a, samples per segment, weights at a and b
 
     def points(self, channel: int, pts: np.ndarray, weight):
         pts = np.asarray(pts, float).reshape(-1, 2)
-        self.chunks.append((channel, pts, _per_item(weight, len(pts))))
+        self.parts.append((channel, pts, np.zeros_like(pts), np.ones(len(pts), int), _per_item(weight, len(pts)), None))
 
     def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight_a, weight_b=None):
         """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres, the intensity
         going linearly from weight_a at a to weight_b at b (default: weight_a all along)."""
         if not len(a):
             return
-        d = b - a
+        d = b - a  # in the points' own dtype, as the count of samples is
         n = np.maximum(1, np.ceil(vector_lengths(d) / SAMPLE_SPACING).astype(int))
-        seg = np.arange(len(a)).repeat(n)
-        n_seg = n[seg]
-        frac = (np.arange(len(seg)) - (n.cumsum() - n)[seg]) / n_seg
-        pts = a[seg] + d[seg] * frac[:, None]
-        wa = _per_item(weight_a, len(a))[seg]
-        wb = wa if weight_b is None else _per_item(weight_b, len(a))[seg]
-        self.chunks.append((channel, pts, wa + (wb - wa) * frac))
+        wa = _per_item(weight_a, len(a))
+        self.parts.append((channel, a, d, n, wa, None if weight_b is None else _per_item(weight_b, len(a))))
+
+    def _samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(channel, point (N, 2), weight) of every sample, call after call."""
+        n = np.concatenate([p[3] for p in self.parts])
+        seg = np.arange(len(n)).repeat(n)
+        frac = (np.arange(len(seg)) - (n.cumsum() - n)[seg]) / n[seg]
+        a = np.concatenate([np.asarray(p[1], float) for p in self.parts])
+        d = np.concatenate([np.asarray(p[2], float) for p in self.parts])
+        wa = np.concatenate([p[4] for p in self.parts])
+        wb = np.concatenate([p[4] if p[5] is None else p[5] for p in self.parts])
+        channel = np.repeat([p[0] for p in self.parts], [len(p[3]) for p in self.parts])
+        return channel[seg], a[seg] + d[seg] * frac[:, None], wa[seg] + (wb[seg] - wa[seg]) * frac
 
     def render(self, n_channels: int) -> np.ndarray:
         out = np.zeros(n_channels * self.h * self.w)
-        if self.chunks:
-            ch = np.repeat([c for c, _, _ in self.chunks], [len(p) for _, p, _ in self.chunks])
-            pts = np.concatenate([p for _, p, _ in self.chunks])
-            wts = np.concatenate([w for _, _, w in self.chunks])
+        if self.parts:
+            ch, pts, wts = self._samples()
             u = (pts[:, 0] - self.x0) / self.res - 0.5
             v = (pts[:, 1] - self.y0) / self.res - 0.5
             i0, j0 = np.floor(u).astype(int), np.floor(v).astype(int)
