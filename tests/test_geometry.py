@@ -81,26 +81,31 @@ def test_resample_padded_is_resample_polyline_bit_for_bit():
 
 
 def test_the_worlds_map_lines_are_clip_and_resample_line_by_line_bit_for_bit():
-    """Oracle: observe._polylines as it was, one clip_polyline and resample_polyline per line."""
+    """Oracle: observe._polylines as it was, one clip_polyline and resample_polyline per line; two
+    groups of lines (as the map elements and the lanes are) taken in one call, each with its limit."""
     from uniuncer_mini.world.config import WorldConfig
     from uniuncer_mini.world.observe import N_POINTS, _in_bev, _polylines
     cfg, rng = WorldConfig(), np.random.default_rng(1)
     lines = [(k, 30 * rng.normal(size=2) + p) for k, p in enumerate(_lines(rng, 60))]
     lines.append((99, np.array([[0, 0], [10, 0], [10, 5], [0, 5], [0, 0]], float)))  # a closed crossing inside
     origin, yaw = np.array([3.0, -2.0]), 0.4
-    want = []
-    for key, pts in lines:
-        local = to_frame(pts, origin, yaw)
-        near = np.flatnonzero(_in_bev(cfg, local, 3))
-        if not len(near):
-            continue
-        if np.array_equal(pts[0], pts[-1]) and _in_bev(cfg, local).all():
-            want.append((key, resample_polyline(local, N_POINTS)))
-            continue
-        for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
-            want.append((key, resample_polyline(part, N_POINTS)))
-    nearest = np.array([np.linalg.norm(p, axis=1).min() for _, p in want])
-    want = [want[k] for k in np.argsort(nearest, kind="stable")[:30]]
-    got = _polylines(cfg, lines, origin, yaw, 30)
-    assert len(want) > 20 and [k for k, _ in got] == [k for k, _ in want]
-    assert all(g.tobytes() == w.tobytes() for (_, g), (_, w) in zip(got, want))
+
+    def line_by_line(group, limit):
+        want = []
+        for key, pts in group:
+            local = to_frame(pts, origin, yaw)
+            near = np.flatnonzero(_in_bev(cfg, local, 3))
+            if not len(near):
+                continue
+            if np.array_equal(pts[0], pts[-1]) and _in_bev(cfg, local).all():
+                want.append((key, resample_polyline(local, N_POINTS)))
+                continue
+            for part in clip_polyline(local[max(0, near[0] - 1):near[-1] + 2], cfg.bev_x, cfg.bev_y, spacing=1.0):
+                want.append((key, resample_polyline(part, N_POINTS)))
+        nearest = np.array([np.linalg.norm(p, axis=1).min() for _, p in want])
+        return [want[k] for k in np.argsort(nearest, kind="stable")[:limit]]
+
+    groups, limits = [lines[:40], lines[40:]], [30, 6]
+    for got, want in zip(_polylines(cfg, groups, origin, yaw, limits), [line_by_line(g, n) for g, n in zip(groups, limits)]):
+        assert len(want) >= 6 and [k for k, _ in got] == [k for k, _ in want]
+        assert all(g.tobytes() == w.tobytes() for (_, g), (_, w) in zip(got, want))

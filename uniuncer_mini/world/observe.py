@@ -40,12 +40,15 @@ def _in_bev(cfg, pts, margin=0.0):
             (pts[..., 1] >= cfg.bev_y[0] - margin) & (pts[..., 1] <= cfg.bev_y[1] + margin))
 
 
-def _polylines(cfg, lines, origin, yaw0, limit):
-    """Clip world polylines to the BEV in the ego frame, resample each part to N_POINTS: for each
-    line, geometry.clip_polyline (spacing 1 m) and resample_polyline, bit for bit, with the
-    lines' arrays padded to one shape so that each step is one call for all of them."""
+def _polylines(cfg, groups, origin, yaw0, limits):
+    """Clip groups of world polylines (lists of (class, points)) to the BEV in the ego frame,
+    resample each part to N_POINTS, and keep each group's `limits[g]` parts nearest the ego: for
+    each line, geometry.clip_polyline (spacing 1 m) and resample_polyline, bit for bit, with the
+    lines of every group padded to one shape so that each step is one call for all of them."""
+    lines = [line for group in groups for line in group]
     if not lines:
-        return []
+        return [[] for _ in groups]
+    group_of = np.repeat(np.arange(len(groups)), [len(group) for group in groups])
     sizes = np.array([len(pts) for _, pts in lines])
     starts = sizes.cumsum() - sizes
     world_all = np.concatenate([pts for _, pts in lines])
@@ -60,10 +63,8 @@ def _polylines(cfg, lines, origin, yaw0, limit):
     hi = np.where(whole, sizes, np.minimum(sizes, last_near + 2))
     near_lines = np.flatnonzero(last_near >= 0)
     whole_of, cut_of = near_lines[whole[near_lines]], near_lines[~whole[near_lines]]
-    parts, part_of = [], []
-    if len(whole_of):
-        parts.append(_resampled(local_all, starts[whole_of], sizes[whole_of]))
-        part_of.append(whole_of)
+    # the parts to resample: whole lines of local_all, and runs of the cut lines densified after it
+    flat, part_start, part_size, part_of = [local_all], [starts[whole_of]], [sizes[whole_of]], [whole_of]
     if len(cut_of):
         cut, n = padded_slices(local_all, starts[cut_of] + lo[cut_of], hi[cut_of] - lo[cut_of]), hi[cut_of] - lo[cut_of]
         lengths = padded_lengths(cut)
@@ -77,17 +78,22 @@ def _polylines(cfg, lines, origin, yaw0, limit):
         run_start = np.flatnonzero(inside & (new_line[:-1] | ~_shifted(inside, 1)))
         run_stop = np.flatnonzero(inside & (new_line[1:] | ~_shifted(inside, -1))) + 1
         keep = (run_stop - run_start - 1) * 1.0 >= 2.0                 # clip_polyline's min_length
-        if keep.any():
-            parts.append(_resampled(dense, run_start[keep], run_stop[keep] - run_start[keep]))
-            part_of.append(cut_of[line[run_start[keep]]])
-    if not parts:
-        return []
-    parts = np.concatenate(parts).reshape(-1, N_POINTS, 2)
+        flat.append(dense)
+        part_start.append(len(local_all) + run_start[keep])
+        part_size.append(run_stop[keep] - run_start[keep])
+        part_of.append(cut_of[line[run_start[keep]]])
     part_of = np.concatenate(part_of)
+    if not len(part_of):
+        return [[] for _ in groups]
+    parts = _resampled(np.concatenate(flat), np.concatenate(part_start), np.concatenate(part_size)).reshape(-1, N_POINTS, 2)
     order = np.argsort(part_of, kind="stable")                        # line by line, as the lines came
     parts, part_of = parts[order], part_of[order]
     nearest = np.sqrt((parts * parts).sum(-1)).min(1)
-    return [(lines[part_of[k]][0], parts[k]) for k in np.argsort(nearest, kind="stable")[:limit]]
+    picked = []
+    for g, limit in enumerate(limits):
+        mine = np.flatnonzero(group_of[part_of] == g)
+        picked.append([(lines[part_of[k]][0], parts[k]) for k in mine[np.argsort(nearest[mine], kind="stable")[:limit]]])
+    return picked
 
 
 def _resampled(flat: np.ndarray, starts: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -206,7 +212,9 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     sample["drivable"], sample["drivable_count"] = _drivable(road.drivable, origin, yaw0)
 
     # --- map: elements of the road, and the stop lines a red or yellow light makes visible --------
-    elems = _polylines(cfg, list(road.elements()) + halt, origin, yaw0, cfg.max_map_elements)
+    lane_lines = [(k, ln.centre) for k, ln in enumerate(road.lanes)]
+    elems, lanes = _polylines(cfg, [list(road.elements()) + halt, lane_lines], origin, yaw0,
+                              [cfg.max_map_elements, cfg.max_lanes])
     M = cfg.max_map_elements
     mpts = np.array([p for _, p in elems]).reshape(-1, N_POINTS, 2)
     mcls = np.array([k for k, _ in elems], dtype=np.int8)
@@ -219,7 +227,6 @@ def observe(raw: RawScene, cfg: WorldConfig, rng: np.random.Generator, stage2: b
     sample.update(map_points=pad_to(mpts, M), map_class=pad_to(mcls, M, -1, np.int8), map_noisy=pad_to(m_noisy, M),
                   map_scale=pad_to(m_scale, M), map_evidence=pad_to(evidence, M, False, bool),
                   map_occluded=pad_to(m_occ, M, False, bool))
-    lanes = _polylines(cfg, [(k, ln.centre) for k, ln in enumerate(road.lanes)], origin, yaw0, cfg.max_lanes)
     sample["lane_points"] = pad_to(np.array([p for _, p in lanes]).reshape(-1, N_POINTS, 2), cfg.max_lanes)
     sample["lane_valid"] = pad_to(np.ones(len(lanes), bool), cfg.max_lanes, False, bool)
 
