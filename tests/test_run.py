@@ -14,7 +14,7 @@ from uniuncer_mini.experiment.runconfig import RunConfig
 from uniuncer_mini.models import losses
 from uniuncer_mini.models.interface import predict_plans
 from uniuncer_mini.models.losses import NonFiniteLoss
-from uniuncer_mini.world.config import ConfigError
+from uniuncer_mini.world.config import ConfigError, WorldConfig
 
 PLANNING = [f"{m}_{h}{s}" for m in ("l2", "col") for h in ("1s", "2s", "3s", "avg") for s in ("", "_step")]
 UNCERTAINTY = [f"{br}_{k}" for br in ("map", "agent") for k in ("nll", "crps", "cov50", "cov90", "miscal", "spearman",
@@ -211,6 +211,8 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"hard_train_extra": -1}, "hard_train_extra"),
     ({"hard_train_extra": 8, "benchmark": "navhard"}, "hard_train_extra"),
     ({"colour": "red"}, "colour"),
+    ({"world": {"resolution": 0.5}}, "world"),                          # the learned perception's raster is 64 x 64
+    ({"planner": "diffusiondrive", "world": {"bev_x": [-12.0, 48.0]}}, "world"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):
     import torch
@@ -219,6 +221,17 @@ def test_bad_config_names_the_field(values, field, tmp_path):
     with pytest.raises(ConfigError, match=field):
         RunConfig.from_dict({**values, "out": str(tmp_path / "never")})
     assert not (tmp_path / "never").exists()
+
+
+def test_the_raster_the_learned_perception_is_built_for_is_the_worlds_default():
+    """The model's BEV constants are WorldConfig's defaults, and only the raster's readers are held to them."""
+    from uniuncer_mini.models.evidence import RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION
+    world = WorldConfig()
+    assert (tuple(world.bev_x), tuple(world.bev_y), world.resolution) == (RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION)
+    assert world.grid_shape == (64, 64)
+    for values in ({"perception": "sensor"}, {"perception": "ground_truth"}, {"planner": "constant_velocity"},
+                   {"planner": "ego_mlp"}, {"planner": "diffusiondrive", "perception": "sensor"}):
+        RunConfig.from_dict({**values, "world": {"resolution": 0.5, "bev_x": [-12.0, 48.0]}})  # instruments take any BEV
 
 
 def test_hard_train_share_puts_stage2_scenes_of_their_own_stream_in_the_first_stage():

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from ..evaluation.navhard import FUTURE as NAVHARD_FUTURE
 from ..models.diffusion import ANCHORS as DIFFUSION_ANCHORS
-from ..models.evidence import SCALE_EVIDENCE
+from ..models.evidence import RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION, SCALE_EVIDENCE
 from ..models.fusion import FUSION_INPUTS, FUSION_MODES, FUSION_RESIDUALS
 from ..models.gate import GATE_TARGETS
 from ..models.laplace import SCALE_ACTIVATIONS
@@ -317,6 +317,12 @@ def validate(cfg: RunConfig) -> None:
         if not torch.cuda.is_available():
             _fail("device", "'cuda' requested but torch sees no GPU on this machine; use 'cpu'")
     try:
-        cfg.world_config()
+        world = cfg.world_config()
     except ConfigError as err:
         _fail("world", str(err))
+    raster = (tuple(world.bev_x), tuple(world.bev_y), world.resolution)
+    if cfg.perception == "learned" and cfg.planner in LEARNED_PLANNERS and raster != (RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION):
+        _fail("world", f"the learned perception reads the 64 x 64 raster of bev_x {RASTER_BEV_X} m, bev_y {RASTER_BEV_Y} m "
+                       f"at {RASTER_RESOLUTION} m per pixel (its proposal grid and patch readers are built for it); this "
+                       f"world has bev_x {raster[0]}, bev_y {raster[1]}, resolution {raster[2]}. Instrument rows "
+                       "(perception 'sensor' or 'ground_truth') and the reference planners take any BEV")

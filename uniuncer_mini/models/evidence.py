@@ -24,8 +24,11 @@ from .planner import VELOCITY_UNIT
 
 SCALE_EVIDENCE = ("query", "patch")  # b from the decoder query only (paper), or + the raster around each vertex
 POSITION_UNIT = 10.0                 # metres: a vertex's position enters the reader as xy / 10 (its range)
-BEV_CENTRE = torch.tensor([12.0, 0.0])  # metres; the BEV spans x in [-12, 36], y in [-24, 24]
-BEV_HALF = torch.tensor([24.0, 24.0])
+# the raster the learned perception is built for (64 x 64 pixels: its proposal grid, its strides and
+# its patch readers): WorldConfig's default BEV and resolution; runconfig refuses another for it
+RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION = (-12.0, 36.0), (-24.0, 24.0), 0.75  # metres
+BEV_CENTRE = torch.tensor([sum(RASTER_BEV_X) / 2, sum(RASTER_BEV_Y) / 2])  # (12, 0)
+BEV_HALF = torch.tensor([(RASTER_BEV_X[1] - RASTER_BEV_X[0]) / 2, (RASTER_BEV_Y[1] - RASTER_BEV_Y[0]) / 2])  # (24, 24)
 MAP_EVIDENCE_CHANNELS = [0, 1, 2, 3]    # lane dividers, road boundaries, crossings, stop lines
 MOTION_CHANNELS = [CHANNELS.index(name) for name in (  # where each agent was, how it moves now
     "vehicles_t0", "vulnerable_t0", "vehicles_t-1", "vulnerable_t-1", "vehicles_t-2", "vulnerable_t-2",
