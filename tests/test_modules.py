@@ -555,3 +555,17 @@ def test_an_ensemble_of_copies_plans_what_one_member_plans(scenes):
         assert torch.allclose(select_plan(ensemble(**inputs), batch["command"]),
                               select_plan(ensemble.members[0](**inputs), batch["command"]))
     assert not isinstance(_ensemble(scenes, 1), PlannerEnsemble)  # one member: the plain planner, as before
+
+
+def test_a_finer_raster_gets_a_finer_proposal_grid_and_readers_at_its_pixel_spacing():
+    """At 0.5 m per pixel (96 x 96) the proposal grid is the BEV encoder's fine map (24 x 24 cells of
+    2 m), the patch readers step 0.5 m, and a forward pass on the finer world's scenes runs."""
+    cfg = WorldConfig(resolution=0.5)
+    fine = generate(cfg, 6, seed=5, progress=False)
+    assert fine["raster"].shape[-2:] == (96, 96)
+    model = _model(fine, resolution=0.5, s_uncer=True, d_uncer=True, scale_evidence="patch")
+    assert model.agent_proposals.grid == 24 and _model(fine).agent_proposals.grid == 16
+    assert torch.allclose(model.agent_patch.offsets[0, 1] - model.agent_patch.offsets[0, 0], torch.tensor([0.0, 0.5]))
+    with torch.no_grad():
+        out = model(to_batch(fine, slice(0, 4)))
+    assert out["trajectories"].shape[0] == 4 and torch.isfinite(out["trajectories"]).all()

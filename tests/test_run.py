@@ -211,7 +211,7 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"hard_train_extra": -1}, "hard_train_extra"),
     ({"hard_train_extra": 8, "benchmark": "navhard"}, "hard_train_extra"),
     ({"colour": "red"}, "colour"),
-    ({"world": {"resolution": 0.5}}, "world"),                          # the learned perception's raster is 64 x 64
+    ({"world": {"resolution": 0.96}}, "world"),                         # 50 pixels: not a multiple of 4
     ({"planner": "diffusiondrive", "world": {"bev_x": [-12.0, 48.0]}}, "world"),
 ])
 def test_bad_config_names_the_field(values, field, tmp_path):
@@ -224,14 +224,16 @@ def test_bad_config_names_the_field(values, field, tmp_path):
 
 
 def test_the_raster_the_learned_perception_is_built_for_is_the_worlds_default():
-    """The model's BEV constants are WorldConfig's defaults, and only the raster's readers are held to them."""
+    """The model's BEV constants are WorldConfig's defaults; the learned perception takes another
+    resolution (the model gets it) but not another BEV; the instruments take any BEV."""
     from uniuncer_mini.models.evidence import RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION
     world = WorldConfig()
     assert (tuple(world.bev_x), tuple(world.bev_y), world.resolution) == (RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION)
-    assert world.grid_shape == (64, 64)
+    assert world.grid_shape == (64, 64) and RunConfig().model_config().resolution == RASTER_RESOLUTION
+    assert RunConfig(world={"resolution": 0.5}).model_config().resolution == 0.5
     for values in ({"perception": "sensor"}, {"perception": "ground_truth"}, {"planner": "constant_velocity"},
                    {"planner": "ego_mlp"}, {"planner": "diffusiondrive", "perception": "sensor"}):
-        RunConfig.from_dict({**values, "world": {"resolution": 0.5, "bev_x": [-12.0, 48.0]}})  # instruments take any BEV
+        RunConfig.from_dict({**values, "world": {"resolution": 0.96, "bev_x": [-12.0, 36.0 + 0.96]}})
 
 
 def test_hard_train_share_puts_stage2_scenes_of_their_own_stream_in_the_first_stage():

@@ -169,8 +169,9 @@ class RunConfig:
 
     def model_config(self) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(ModelConfig)}
+        world = self.world_config()
         return ModelConfig(**{k: v for k, v in self.to_dict().items() if k in names},
-                           velocity_noise=self.world_config().velocity_noise)
+                           velocity_noise=world.velocity_noise, resolution=world.resolution)
 
     def world_config(self) -> WorldConfig:
         return WorldConfig.from_dict(self.world)
@@ -320,9 +321,10 @@ def validate(cfg: RunConfig) -> None:
         world = cfg.world_config()
     except ConfigError as err:
         _fail("world", str(err))
-    raster = (tuple(world.bev_x), tuple(world.bev_y), world.resolution)
-    if cfg.perception == "learned" and cfg.planner in LEARNED_PLANNERS and raster != (RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION):
-        _fail("world", f"the learned perception reads the 64 x 64 raster of bev_x {RASTER_BEV_X} m, bev_y {RASTER_BEV_Y} m "
-                       f"at {RASTER_RESOLUTION} m per pixel (its proposal grid and patch readers are built for it); this "
-                       f"world has bev_x {raster[0]}, bev_y {raster[1]}, resolution {raster[2]}. Instrument rows "
+    bev, side = (tuple(world.bev_x), tuple(world.bev_y)), world.grid_shape[0]
+    if cfg.perception == "learned" and cfg.planner in LEARNED_PLANNERS and (bev != (RASTER_BEV_X, RASTER_BEV_Y) or side % 4):
+        _fail("world", f"the learned perception reads the raster of bev_x {RASTER_BEV_X} m, bev_y {RASTER_BEV_Y} m "
+                       "(its positions are in that frame) with a side of a multiple of 4 pixels (its proposal grid is "
+                       f"two stride-2 layers below it: {RASTER_RESOLUTION} m per pixel gives 64, 0.5 m 96); this world has "
+                       f"bev_x {bev[0]}, bev_y {bev[1]}, {side} pixels a side at {world.resolution} m. Instrument rows "
                        "(perception 'sensor' or 'ground_truth') and the reference planners take any BEV")

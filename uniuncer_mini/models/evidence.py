@@ -24,8 +24,9 @@ from .planner import VELOCITY_UNIT
 
 SCALE_EVIDENCE = ("query", "patch")  # b from the decoder query only (paper), or + the raster around each vertex
 POSITION_UNIT = 10.0                 # metres: a vertex's position enters the reader as xy / 10 (its range)
-# the raster the learned perception is built for (64 x 64 pixels: its proposal grid, its strides and
-# its patch readers): WorldConfig's default BEV and resolution; runconfig refuses another for it
+# the BEV the learned perception's positions are in (WorldConfig's default; runconfig refuses another
+# for it) and the default resolution (64 x 64 pixels); another resolution reaches the model as
+# ModelConfig.resolution, which sets the proposal grid and the patch readers' pixel spacing
 RASTER_BEV_X, RASTER_BEV_Y, RASTER_RESOLUTION = (-12.0, 36.0), (-24.0, 24.0), 0.75  # metres
 BEV_CENTRE = torch.tensor([sum(RASTER_BEV_X) / 2, sum(RASTER_BEV_Y) / 2])  # (12, 0)
 BEV_HALF = torch.tensor([(RASTER_BEV_X[1] - RASTER_BEV_X[0]) / 2, (RASTER_BEV_Y[1] - RASTER_BEV_Y[0]) / 2])  # (24, 24)

@@ -2,7 +2,7 @@
 planner that reads its perception straight from the dataset.
 
     raster (current frame + vehicles / vulnerable at t-1, t-2 + velocity channels) -> BEV encoder -> 64 tokens (8 x 8),
-        and a 16 x 16 grid of agent proposals
+        and a 16 x 16 grid of agent proposals (at the default 0.75 m per pixel; a finer raster, a finer grid)
         -> map decoder   -> map queries   -> class + LaplaceHead (20 vertices)                  [s_uncer: b]
         -> agent decoder -> agent queries -> class + LaplaceHead (box -> 4 corners + centre)   [d_uncer: b]
                                              + velocity head (+ a patch at the predicted centre);
@@ -26,6 +26,7 @@ interface of `interface`, as the baselines do.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -35,7 +36,7 @@ from ..world.config import WorldConfig
 from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
 from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
-                       AgentPatch, VertexEvidence, velocity_readout)
+                       RASTER_BEV_X, AgentPatch, VertexEvidence, velocity_readout)
 from .interface import BATCH_KEYS, PLANNING_KEYS, select_plan
 from .laplace import LaplaceHead
 from .losses import CLEARANCE_KEYS, losses, planning_terms
@@ -47,7 +48,7 @@ from .planner import (AGENT_CLASSES, MAP_CLASSES, N_BOX_VERTICES, N_MAP_POINTS, 
 CURRENT_CHANNELS = MAP_EVIDENCE_CHANNELS + MOTION_CHANNELS  # map; vehicles + vulnerable at t0, t-1, t-2; velocity
 DYNAMIC_CHANNELS = [(4 + t, 8 + t) for t in range(N_HIST)]  # vehicles, vulnerable at t-3..t
 REFINE_UNIT = 0.75                                  # metres (a pixel): map_refine's offsets are in this unit
-AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid
+AGENT_OFFSET_UNIT = 3.0                             # metres: one cell of the 16 x 16 proposal grid (0.75 m per pixel)
 PLANNER_READS = ("all", "decoded", "decoded_temporal")  # what the planner of the learned model reads (ModelConfig)
 
 
@@ -72,6 +73,7 @@ class ModelConfig:
     mode_score: str = "anchor"         # the mode the classification scores highest (losses.MODE_SCORES)
     fresh_noise: bool = False          # instrument "sensor" rows: training draws the sensor's noise afresh (planner.redraw_sensor_noise)
     velocity_noise: float = WorldConfig.velocity_noise  # the world's (RunConfig.model_config copies it): the velocity noise fresh_noise draws
+    resolution: float = WorldConfig.resolution  # the world's too: metres per raster pixel, for the proposal grid and the patch readers
     b_jitter: float = 0.0              # instrument rows with b: training reads b x exp(N(0, b_jitter)) per vertex (planner.jitter_scale)
     d_model: int = 64                  # width of every token
     heads: int = 4                     # attention heads
@@ -131,8 +133,15 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
     return members[0] if len(members) == 1 else PlannerEnsemble(members)
 
 
+def proposal_grid(resolution: float) -> int:
+    """Cells per side of the agent proposal grid: the BEV encoder's fine map, two stride-2 layers
+    below the raster (16 at the default 0.75 m per pixel, 64 pixels)."""
+    side = round((RASTER_BEV_X[1] - RASTER_BEV_X[0]) / resolution)
+    return math.ceil(math.ceil(side / 2) / 2)
+
+
 class BEVEncoder(nn.Module):
-    """Strided CNN: (B, C, 64, 64) -> coarse tokens (B, grid^2, d) with learned positions, and the
+    """Strided CNN: (B, C, H, W) -> coarse tokens (B, grid^2, d) with learned positions, and the
     feature map one stride finer (B, widths[-1], 2 grid, 2 grid); `refine` 3 x 3 layers at that
     stride widen what a fine cell sees (an agent's motion over the stacked frames)."""
 
@@ -245,7 +254,7 @@ class MiniSparseDrive(PlanningModel):
         self.temporal_encoder = BEVEncoder(2, d, (16, 32), grid=4) if reads_temporal and not self.reads_bev else None
         # perception: queries -> decoders -> class and Laplace heads
         self.map_query = nn.Parameter(torch.randn(cfg.map_queries, d) * 0.02)
-        self.agent_proposals = AgentProposals(96, d, 16, cfg.agent_queries)
+        self.agent_proposals = AgentProposals(96, d, proposal_grid(cfg.resolution), cfg.agent_queries)
         self.map_decoder = decoder(d, cfg.heads, cfg.decoder_layers)
         self.agent_decoder = decoder(d, cfg.heads, cfg.decoder_layers)
         self.map_class = nn.Linear(d, MAP_CLASSES + 1)
@@ -257,10 +266,11 @@ class MiniSparseDrive(PlanningModel):
         # (map_refine: a position offset) and how noisy a vertex is (scale_evidence="patch": a raw b offset)
         b_patch = cfg.scale_evidence == "patch"
         map_reads = (2 if cfg.map_refine else 0) + (2 if b_patch and cfg.s_uncer else 0)
-        self.map_evidence = VertexEvidence(MAP_EVIDENCE_CHANNELS, map_reads) if map_reads else None
-        self.agent_evidence = VertexEvidence(AGENT_EVIDENCE_CHANNELS) if b_patch and cfg.d_uncer else None
-        self.agent_patch = AgentPatch(d)       # around the query's cell, added to the query: box, class, b
-        self.motion_patch = AgentPatch(d)      # around the predicted centre, where displacement is easiest to read
+        res = cfg.resolution
+        self.map_evidence = VertexEvidence(MAP_EVIDENCE_CHANNELS, map_reads, resolution=res) if map_reads else None
+        self.agent_evidence = VertexEvidence(AGENT_EVIDENCE_CHANNELS, resolution=res) if b_patch and cfg.d_uncer else None
+        self.agent_patch = AgentPatch(d, res)       # around the query's cell, added to the query: box, class, b
+        self.motion_patch = AgentPatch(d, res)      # around the predicted centre, where displacement is easiest to read
         # velocity = correction + trust * readout: (vx, vy) correction and a trust logit, which starts
         # near 1 so the head begins from what the velocity sensor says where the centre finds a reading
         self.agent_velocity = nn.Sequential(nn.Linear(2 * d + 3, d), nn.ReLU(), nn.Linear(d, 3))
