@@ -128,7 +128,7 @@ class RunConfig:
                                      # val_scenes' few hundred scenes, so no spread between seeds from it)
     threads: int = 0                 # torch CPU threads; 0: OMP_NUM_THREADS if set, else one per core (a sweep worker uses 1)
     out: str = ""                    # run folder for config.json, metrics.json, log.csv, checkpoints ("" = none)
-    world: dict = field(default_factory=dict)  # WorldConfig fields to override (the learned perception: not the BEV or resolution)
+    world: dict = field(default_factory=dict)  # WorldConfig fields to override (the learned perception: not the BEV; see validate)
     # --- overrides of the preset (None: the preset's value) --------------------------------------
     train_scenes: int | None = None  # training scenes of the first stage (the whole model)
     planner_scenes: int | None = None  # training scenes of the planner stage (they include the first train_scenes)
