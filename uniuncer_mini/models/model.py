@@ -36,7 +36,7 @@ from ..world.config import WorldConfig
 from ..world.observe import N_HIST
 from .diffusion import DiffusionPlanner
 from .evidence import (AGENT_EVIDENCE_CHANNELS, BEV_CENTRE, BEV_HALF, MAP_EVIDENCE_CHANNELS, MOTION_CHANNELS,
-                       RASTER_BEV_X, AgentPatch, VertexEvidence, velocity_readout)
+                       AgentPatch, VertexEvidence, velocity_readout)
 from .interface import BATCH_KEYS, PLANNING_KEYS, select_plan
 from .laplace import LaplaceHead
 from .losses import CLEARANCE_KEYS, losses, planning_terms
@@ -136,7 +136,7 @@ def make_planner(cfg: ModelConfig, anchors: torch.Tensor, temporal: bool, bev: b
 def proposal_grid(resolution: float) -> int:
     """Cells per side of the agent proposal grid: the BEV encoder's fine map, two stride-2 layers
     below the raster (16 at the default 0.75 m per pixel, 64 pixels)."""
-    side = round((RASTER_BEV_X[1] - RASTER_BEV_X[0]) / resolution)
+    side = WorldConfig(resolution=resolution).grid_shape[0]
     return math.ceil(math.ceil(side / 2) / 2)
 
 

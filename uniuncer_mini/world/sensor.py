@@ -183,7 +183,8 @@ class Raster:
 
     def points(self, channel: int, pts: np.ndarray, weight):
         pts = np.asarray(pts, float).reshape(-1, 2)
-        self.parts.append((channel, pts, np.zeros_like(pts), np.ones(len(pts), int), _per_item(weight, len(pts)), None))
+        weight = _per_item(weight, len(pts))
+        self.parts.append((channel, pts, np.zeros_like(pts), np.ones(len(pts), int), weight, weight))
 
     def segments(self, channel: int, a: np.ndarray, b: np.ndarray, weight_a, weight_b=None):
         """Sample straight segments a->b ((S, 2) each) every SAMPLE_SPACING metres, the intensity
@@ -193,7 +194,7 @@ class Raster:
         d = b - a  # in the points' own dtype, as the count of samples is
         n = np.maximum(1, np.ceil(vector_lengths(d) / SAMPLE_SPACING).astype(int))
         wa = _per_item(weight_a, len(a))
-        self.parts.append((channel, a, d, n, wa, None if weight_b is None else _per_item(weight_b, len(a))))
+        self.parts.append((channel, a, d, n, wa, wa if weight_b is None else _per_item(weight_b, len(a))))
 
     def _samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(channel, point (N, 2), weight) of every sample, call after call."""
@@ -203,7 +204,7 @@ class Raster:
         a = np.concatenate([np.asarray(p[1], float) for p in self.parts])
         d = np.concatenate([np.asarray(p[2], float) for p in self.parts])
         wa = np.concatenate([p[4] for p in self.parts])
-        wb = np.concatenate([p[4] if p[5] is None else p[5] for p in self.parts])
+        wb = np.concatenate([p[5] for p in self.parts])
         channel = np.repeat([p[0] for p in self.parts], [len(p[3]) for p in self.parts])
         return channel[seg], a[seg] + d[seg] * frac[:, None], wa[seg] + (wb[seg] - wa[seg]) * frac
 
