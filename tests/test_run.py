@@ -210,6 +210,9 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"hard_train_share": 0.5, "benchmark": "navhard"}, "hard_train_share"),
     ({"hard_train_extra": -1}, "hard_train_extra"),
     ({"hard_train_extra": 8, "benchmark": "navhard"}, "hard_train_extra"),
+    ({"shift_augment": 9}, "shift_augment"),
+    ({"shift_augment": 2, "perception": "sensor"}, "shift_augment"),
+    ({"shift_augment": 1, "planner": "ego_mlp"}, "shift_augment"),
     ({"colour": "red"}, "colour"),
     ({"world": {"resolution": 0.96}}, "world"),                         # 50 pixels: not a multiple of 4
     ({"planner": "diffusiondrive", "world": {"bev_x": [-12.0, 48.0]}}, "world"),

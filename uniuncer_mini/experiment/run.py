@@ -149,7 +149,8 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
     if any(p.requires_grad for p in model.parameters()):
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir=run_dir, device=cfg.device,
                         progress=progress, planner_data=data["planner"], fusion_delay=cfg.fusion_delay,
-                        checkpoint=cfg.checkpoint, resume_tag=tag, resumed=resumed, b_lr_scale=cfg.b_lr_scale)
+                        checkpoint=cfg.checkpoint, resume_tag=tag, resumed=resumed, b_lr_scale=cfg.b_lr_scale,
+                        shift_pixels=cfg.shift_augment, resolution=cfg.world_config().resolution)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()

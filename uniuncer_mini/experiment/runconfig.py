@@ -58,6 +58,8 @@ CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
            "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS, "mode_score": MODE_SCORES}
 
+MAX_SHIFT_PIXELS = 8  # shift_augment: more would move a scene's elements off a 64-pixel raster wholesale
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -73,6 +75,10 @@ class RunConfig:
                                               # around each predicted vertex (ours: models.evidence)
     map_refine: bool = False                  # each predicted map vertex moved by what the raster around it
                                               # shows (ours: models.evidence)
+    shift_augment: int = 0                    # learned perception: each first-stage training scene translated by up
+                                              # to this many whole pixels in x and y, raster and labels together, so
+                                              # the map's place is read from the raster, not from the layout
+                                              # (ours: experiment.augment; 0: none, the paper's)
     fusion_input: str = "vertices"            # "vertices": mu and b (paper); "scale": b only (code)
     fusion_mode: str = "attention"            # "attention": queries attend to the branch's features (paper);
                                               # "concat": each query + its own element's feature -> MLP (code);
@@ -247,6 +253,10 @@ def validate(cfg: RunConfig) -> None:
         _fail("scale_evidence", "'patch' adds to the Laplace heads' b, which needs s_uncer or d_uncer")
     if (cfg.map_refine or cfg.scale_evidence != "query") and cfg.perception != "learned":
         _fail("map_refine" if cfg.map_refine else "scale_evidence", "refines the learned perception; an instrument row has none")
+    if not 0 <= cfg.shift_augment <= MAX_SHIFT_PIXELS:
+        _fail("shift_augment", f"is a number of whole pixels in [0, {MAX_SHIFT_PIXELS}], got {cfg.shift_augment!r}")
+    if cfg.shift_augment and (cfg.perception != "learned" or cfg.planner not in LEARNED_PLANNERS):
+        _fail("shift_augment", "shifts the scenes the learned perception trains on; this row has none")
     if cfg.uncertainty_source != "predicted" and not (cfg.s_uncer or cfg.d_uncer):
         _fail("uncertainty_source", f"{cfg.uncertainty_source!r} feeds the fusion module, which needs s_uncer or d_uncer")
     if cfg.uncertainty_source == "constant" and cfg.perception == "learned":
