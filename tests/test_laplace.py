@@ -110,3 +110,21 @@ def test_joint_recalibration_is_the_least_worst_miss_over_both_splits():
     assert worst_miss(joint) == pytest.approx(worst_miss(brute), abs=1e-4)
     assert 0.5 < joint < 2.0
     assert laplace.joint_recalibration_factor(splits[:1]) == laplace.recalibration_factor(*splits[0])
+
+
+def test_the_sensor_b_target_is_l1_of_mu_plus_the_nll_of_the_sensor_error_and_is_least_at_its_scale():
+    """b_target "sensor" (losses._vertex_term): L1 of mu against the truth plus the Laplace NLL of
+    the sensor's error under Laplace(0, b), as torch.distributions computes it; over one b for
+    draws of Laplace(0, s), the term is least at their mean |error| (the scale's maximum
+    likelihood estimate), brute force over a grid of b."""
+    from uniuncer_mini.models.losses import _vertex_term
+    g = torch.Generator().manual_seed(1)
+    mu, target = torch.randn(40, 5, 2, generator=g), torch.randn(40, 5, 2, generator=g)
+    b = torch.rand(40, 5, 2, generator=g) + 0.05
+    error = torch.distributions.Laplace(0.0, 0.4).sample((40, 5, 2))
+    reference = (mu - target).abs().mean() - torch.distributions.Laplace(torch.zeros_like(b), b).log_prob(error).mean()
+    torch.testing.assert_close(_vertex_term(mu, b, target, error), reference)
+    torch.testing.assert_close(_vertex_term(mu, b, target), laplace.nll(mu, b, target).mean())  # the paper's target
+    grid = torch.linspace(0.05, 1.5, 2901)
+    terms = torch.stack([_vertex_term(mu, torch.full_like(mu, s), target, error) for s in grid])
+    assert float(grid[terms.argmin()]) == pytest.approx(float(error.abs().mean()), abs=1e-3)

@@ -210,6 +210,9 @@ def test_a_run_with_a_planner_ensemble_reloads_to_the_same_plans(tmp_path):
     ({"hard_train_share": 0.5, "benchmark": "navhard"}, "hard_train_share"),
     ({"hard_train_extra": -1}, "hard_train_extra"),
     ({"hard_train_extra": 8, "benchmark": "navhard"}, "hard_train_extra"),
+    ({"b_target": "noise"}, "b_target"),
+    ({"b_target": "sensor"}, "b_target"),                               # no Laplace head
+    ({"b_target": "sensor", "perception": "sensor", "s_uncer": True}, "b_target"),
     ({"shift_augment": 9}, "shift_augment"),
     ({"shift_augment": 2, "perception": "sensor"}, "shift_augment"),
     ({"shift_augment": 1, "planner": "ego_mlp"}, "shift_augment"),

@@ -53,10 +53,11 @@ NAVHARD_PRESETS = {
     "paper": dict(train_scenes=2000, planner_scenes=4000, val_scenes=200, test_scenes=100, epochs=6, planner_epochs=8,
                   batch_size=32, lr=2e-3),
 }
+B_TARGETS = ("truth", "sensor")  # RunConfig.b_target
 CHOICES = {"gate_target": GATE_TARGETS, "scale_activation": SCALE_ACTIVATIONS, "scale_evidence": SCALE_EVIDENCE, "dynamic_vertices": DYNAMIC_VERTICES,
            "fusion_input": FUSION_INPUTS, "fusion_mode": FUSION_MODES, "fusion_residual": FUSION_RESIDUALS, "uncertainty_source": UNCERTAINTY_SOURCES, "planner": PLANNERS,
            "perception": PERCEPTION_SOURCES, "planner_reads": PLANNER_READS, "diffusion_status": DIFFUSION_STATUS, "preset": tuple(PRESETS), "device": DEVICES,
-           "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS, "mode_score": MODE_SCORES}
+           "benchmark": BENCHMARKS, "checkpoint": CHECKPOINTS, "mode_score": MODE_SCORES, "b_target": B_TARGETS}
 
 MAX_SHIFT_PIXELS = 8  # shift_augment: more would move a scene's elements off a 64-pixel raster wholesale
 
@@ -75,6 +76,10 @@ class RunConfig:
                                               # around each predicted vertex (ours: models.evidence)
     map_refine: bool = False                  # each predicted map vertex moved by what the raster around it
                                               # shows (ours: models.evidence)
+    b_target: str = "truth"                   # what the Laplace heads' b is fitted to: "truth", the head's error against
+                                              # the ground truth (the paper's NLL); "sensor", the sensor's own error at
+                                              # each vertex, mu then fitted by L1 (ours: a b that describes the sensor's
+                                              # noise, what the instrument rows give the planner as true b)
     shift_augment: int = 0                    # learned perception: each first-stage training scene translated by up
                                               # to this many whole pixels in x and y, raster and labels together, so
                                               # the map's place is read from the raster, not from the layout
@@ -253,6 +258,8 @@ def validate(cfg: RunConfig) -> None:
         _fail("scale_evidence", "'patch' adds to the Laplace heads' b, which needs s_uncer or d_uncer")
     if (cfg.map_refine or cfg.scale_evidence != "query") and cfg.perception != "learned":
         _fail("map_refine" if cfg.map_refine else "scale_evidence", "refines the learned perception; an instrument row has none")
+    if cfg.b_target != "truth" and (cfg.perception != "learned" or not (cfg.s_uncer or cfg.d_uncer)):
+        _fail("b_target", "chooses what the learned Laplace heads' b is fitted to; this row has none")
     if not 0 <= cfg.shift_augment <= MAX_SHIFT_PIXELS:
         _fail("shift_augment", f"is a number of whole pixels in [0, {MAX_SHIFT_PIXELS}], got {cfg.shift_augment!r}")
     if cfg.shift_augment and (cfg.perception != "learned" or cfg.planner not in LEARNED_PLANNERS):

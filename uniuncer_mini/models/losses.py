@@ -50,11 +50,17 @@ def _classification(logits, matches, gt_class, n_classes):
     return F.cross_entropy(logits.flatten(0, 1), target.flatten(), weight=weight)
 
 
-def _vertex_term(mu, b, target):
-    """Mean NLL (b given) or L1 (b None) over matched vertices and axes; 0 when nothing matched."""
+def _vertex_term(mu, b, target, sensor_error=None):
+    """Mean NLL (b given) or L1 (b None) over matched vertices and axes; 0 when nothing matched.
+    With sensor_error (b_target "sensor", ours): L1 of mu plus the NLL of the sensor's own error
+    at each vertex under Laplace(0, b), whose minimiser is the sensor's noise scale, not the head's error."""
     if len(mu) == 0:
         return mu.sum() * 0.0
-    return nll(mu, b, target).mean() if b is not None else (mu - target).abs().mean()
+    if b is None:
+        return (mu - target).abs().mean()
+    if sensor_error is None:
+        return nll(mu, b, target).mean()
+    return (mu - target).abs().mean() + nll(torch.zeros_like(b), b, sensor_error).mean()
 
 
 def _box_params(box):
@@ -113,21 +119,25 @@ def losses(model, out: dict, batch: dict) -> dict:
     """Weighted loss terms (name -> scalar tensor); their sum is the training loss."""
     terms = {}
     terms["map_cls"] = _classification(out["map_logits"], out["map_matches"], batch["map_class"], MAP_CLASSES)
-    b_i, q_i, _, (target,) = gather_matched(out["map_matches"], batch["map_points"])
+    sensor = model.cfg.b_target == "sensor"  # b fitted to the sensor's error: the rendered vertices are needed too
+    b_i, q_i, _, (target, *noisy) = gather_matched(out["map_matches"], batch["map_points"], *(
+        [batch["map_noisy"]] if sensor else []))
     map_b = out["map_b"][b_i, q_i] if out["map_b"] is not None else None
-    terms["map_reg"] = _vertex_term(out["map_mu"][b_i, q_i], map_b, target)
+    terms["map_reg"] = _vertex_term(out["map_mu"][b_i, q_i], map_b, target, noisy[0] - target if sensor else None)
 
     target = model.agent_proposals.heatmap_target(batch["agent_box"], batch["agent_class"])
     terms["objectness"] = F.binary_cross_entropy_with_logits(out["objectness"], target,
                                                              pos_weight=torch.tensor(OBJECTNESS_POS_WEIGHT))
     terms["agent_cls"] = _classification(out["agent_logits"], out["agent_matches"], batch["agent_class"], AGENT_CLASSES)
-    b_i, q_i, g_i, (target,) = gather_matched(out["agent_matches"], batch["agent_vertices"])
+    b_i, q_i, g_i, (target, *noisy) = gather_matched(out["agent_matches"], batch["agent_vertices"], *(
+        [batch["agent_noisy"]] if sensor else []))
     box_pred, box_gt = out["agent_box"][b_i, q_i], batch["agent_box"][b_i, g_i]
     terms["agent_box"] = ((_box_params(box_pred) - _box_params(box_gt)).abs().mean() if len(b_i)
                           else box_pred.sum() * 0.0)
     k = model.agent_vertex_count
     agent_b = out["agent_b"][b_i, q_i] if out["agent_b"] is not None else None
-    terms["agent_reg"] = _vertex_term(out["agent_vertices"][b_i, q_i][:, -k:], agent_b, target[:, -k:])
+    terms["agent_reg"] = _vertex_term(out["agent_vertices"][b_i, q_i][:, -k:], agent_b, target[:, -k:],
+                                      (noisy[0] - target)[:, -k:] if sensor else None)
     velocity = out["agent_velocity"][b_i, q_i]
     terms["agent_vel"] = ((velocity - batch["agent_velocity"][b_i, g_i]).abs().mean() / VELOCITY_UNIT if len(b_i)
                           else velocity.sum() * 0.0)

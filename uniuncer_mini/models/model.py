@@ -61,6 +61,8 @@ class ModelConfig:
     scale_activation: str = "softplus"  # "softplus" (+1e-6, paper) or "clamp" (official code)
     scale_evidence: str = "query"      # b from the query (paper), or "patch": + the raster around each vertex (ours)
     map_refine: bool = False           # each map vertex moved by what the raster around it shows (ours)
+    b_target: str = "truth"            # what b is fitted to: the head's error against the ground truth (paper), or
+                                       # "sensor": the sensor's own error at each vertex (ours; losses._vertex_term)
     dynamic_vertices: str = "corners_centre"  # "corners_centre" (paper) or "centre" (official code)
     fusion_input: str = "vertices"     # "vertices": mu and b (paper); "scale": b only (official code)
     fusion_mode: str = "attention"     # "attention" over the branch (paper); "concat": [query, own feature] -> MLP (code); "film" (ours)
