@@ -4,7 +4,9 @@ In this world the ego drives on a lane centre and lanes are 3.5 m wide, so a map
 lines from where they always are and read little of the raster; its error is then not the sensor's
 noise, and a b fitted to that error cannot follow the noise (issue 9). Shifting each training scene,
 raster and labels together, by a few pixels makes where a line lies something only the raster tells.
-A shift by whole pixels is exact: the raster's pixels move, nothing is resampled.
+A shift by whole pixels is exact: the raster's pixels move, nothing is resampled. Measured, it
+does not make b follow the noise: the head localises worse without the layout (median error 0.18
+-> 0.27 m) and its error still does not grow with the noise (results/reference/probe_shift).
 """
 from __future__ import annotations
 

@@ -4,6 +4,8 @@ Each Laplace NLL term replaces an L1 term on the same vertices (L1 is the Laplac
 scale), so a baseline row and a row with a module differ only by that module:
   static:  baseline 1.0 x L1(vertices);               s_uncer: 0 x L1 + 1.0 x NLL(vertices)
   dynamic: baseline 0.25 x L1(box) + 0.6 x L1(vertices); d_uncer: 0.25 x L1(box) + 0.6 x NLL(vertices)
+With b_target "sensor" (ours) a Laplace term becomes L1(mu) + NLL of the sensor's own error at each
+vertex under Laplace(0, b): b then learns the sensor's noise scale, not the head's error.
 Classification is cross-entropy with a down-weighted "no object" class (DETR); planning is
 winner-takes-all L1 on the mode whose anchor is closest to the expert, plus mode classification;
 the velocity head is L1 in units of 10 m/s (the same in every row). With plan_clearance (ours, a
