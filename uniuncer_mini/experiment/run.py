@@ -150,7 +150,7 @@ def run_experiment(cfg: RunConfig, progress: bool = True) -> dict:
         summary = train(model, data["train"], data["val"], cfg.schedule, cfg.seed, run_dir=run_dir, device=cfg.device,
                         progress=progress, planner_data=data["planner"], fusion_delay=cfg.fusion_delay,
                         checkpoint=cfg.checkpoint, resume_tag=tag, resumed=resumed, b_lr_scale=cfg.b_lr_scale,
-                        shift_pixels=cfg.shift_augment, resolution=cfg.world_config().resolution)
+                        shift_pixels=cfg.shift_augment)
     t_train = time.perf_counter()
     metrics, per_scene = score(model, data, cfg, progress)
     t_end = time.perf_counter()

@@ -107,7 +107,7 @@ def _index(inputs, index):
 def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, run_dir: Path | None = None,
           device: str = "cpu", progress: bool = True, planner_data: dict | None = None, fusion_delay: int = 0,
           checkpoint: str = "best", resume_tag=None, resumed: dict | None = None, b_lr_scale: float = 1.0,
-          shift_pixels: int = 0, resolution: float = 0.75) -> dict:
+          shift_pixels: int = 0) -> dict:
     """Train in place, in two stages: `epochs` of the whole model on all its losses over
     train_data, then `planner_epochs` of the planner alone on the planner's inputs of the frozen
     rest over planner_data (default train_data; SparseDrive's schedule: perception first, then
@@ -117,7 +117,7 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     planner epochs (a fusion with residual "zero_init" and ScaleInput start as the identity), so b
     is added to a planner that has learned without it. b_lr_scale multiplies the learning rate of
     those ways in for b (1: the same as the rest). With shift_pixels > 0 every first-stage batch is
-    translated scene by scene by up to that many pixels (of `resolution` m) in x and y
+    translated scene by scene by up to that many pixels (of the model's resolution) in x and y
     (augment.shift_scenes; the planner stage reads the scenes as they are). Returns the history (one dict per epoch);
     with checkpoint "best" it loads the best weights (lowest validation L2, over both stages) back,
     with "last" it keeps those of the last epoch. With run_dir and resume_tag (any value that
@@ -192,7 +192,8 @@ def train(model, train_data: dict, val_data: dict, schedule: dict, seed: int, ru
     def joint_loss(index):
         batch = to_batch(train_data, index, device, model.batch_keys)
         if shift_pixels:
-            batch = shift_scenes(batch, draw_shifts(seed, log["step"], len(index), shift_pixels), resolution)
+            batch = shift_scenes(batch, draw_shifts(seed, log["step"], len(index), shift_pixels),
+                                 model.cfg.resolution)
         return model.loss_terms(model(batch), batch)
     run_stage(1, epochs, len(train_data["raster"]), list(model.parameters()), joint_loss)
 
